@@ -1,0 +1,257 @@
+"""Typed configuration, loaded and validated once at the edge.
+
+A bad file never gets past ``load_config``: every problem comes out as one
+``ConfigError`` line naming the file and the key (``configs/paper.yaml: uav.count:
+expected int >= 1``). Paper constants have no defaults in code: the YAML file is the one
+place where they live, each with the reason for its value.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import msgspec
+import yaml
+from msgspec import Meta
+
+from swarmctl.core.params import FieldBox, VFParams
+
+Positive = Annotated[float, Meta(gt=0)]
+NonNegative = Annotated[float, Meta(ge=0)]
+Fraction = Annotated[float, Meta(ge=0, le=1)]
+Count = Annotated[int, Meta(ge=1)]
+
+
+class ConfigError(Exception):
+    """A configuration problem, as one line that names the file and the key."""
+
+
+class _Section(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
+    pass
+
+
+class FieldSection(_Section):
+    x_size_m: Positive
+    y_size_m: Positive
+
+
+class SimSection(_Section):
+    duration_s: Positive
+    dt_s: Positive
+
+
+class UavSection(_Section):
+    count: Count
+    speed_m_s: Positive
+    sensing_range_m: Positive
+    comm_range_m: Positive
+    deploy_square_m: Positive
+    root_id: Annotated[int, Meta(ge=0)]
+
+
+class VFSection(_Section):
+    circle_radius_m: Positive
+    circle_phase: Literal["locked", "free"]
+    rho_m: Positive
+    eta_a: NonNegative
+    eta_r: NonNegative
+    eta_s: NonNegative
+    eta_c: NonNegative
+    eta_d: NonNegative
+    c_max: Positive
+    d_max_m: Positive
+    relocate_speed_m_s: Positive
+    damped: bool
+    follow_root: bool
+
+
+class RegionalSection(_Section):
+    alpha: Fraction
+    beta: Fraction
+    gamma: Fraction
+    b_fraction: Annotated[float, Meta(gt=0, lt=1)]
+    c_fraction: Annotated[float, Meta(gt=0, lt=1)]
+
+    def __post_init__(self) -> None:
+        total = self.alpha + self.beta + self.gamma
+        if not math.isclose(total, 1.0, abs_tol=1e-9):
+            raise ValueError(f"alpha: alpha + beta + gamma must be 1, got {total:g}")
+        if self.c_fraction >= self.b_fraction:
+            raise ValueError("c_fraction: region C must be smaller than region B")
+
+
+class EventsSection(_Section):
+    count: Count
+    dt_min_s: Positive
+    dt_max_s: Positive
+    lam: Annotated[float, Meta(gt=0, le=1)] = msgspec.field(name="lambda")
+    mobile_speed_max_m_s: NonNegative
+    regional: RegionalSection
+
+    def __post_init__(self) -> None:
+        if self.dt_min_s > self.dt_max_s:
+            raise ValueError("dt_min_s: must not exceed dt_max_s")
+
+
+class VirfidSection(_Section):
+    rho_m: Positive
+    eta_a: NonNegative
+    eta_r: NonNegative
+    damped: bool
+
+
+class CorrelatedWalkSection(_Section):
+    turn_sigma_deg: NonNegative
+
+
+class BaselinesSection(_Section):
+    virfid: VirfidSection
+    rw_correlated: CorrelatedWalkSection
+
+
+class Config(_Section):
+    seed: Annotated[int, Meta(ge=0)]
+    field: FieldSection
+    sim: SimSection
+    uav: UavSection
+    vf: VFSection
+    events: EventsSection
+    baselines: BaselinesSection
+
+    def __post_init__(self) -> None:
+        u, vf = self.uav, self.vf
+        checks = [
+            (vf.circle_radius_m > u.sensing_range_m, "vf.circle_radius_m",
+             f"must not exceed uav.sensing_range_m ({u.sensing_range_m:g}): the circle "
+             "would leave holes inside its own sensing footprint"),
+            (vf.rho_m >= u.comm_range_m, "vf.rho_m",
+             f"must be below uav.comm_range_m ({u.comm_range_m:g}): neighbours at rho "
+             "must still hear each other"),
+            (self.baselines.virfid.rho_m >= u.comm_range_m, "baselines.virfid.rho_m",
+             f"must be below uav.comm_range_m ({u.comm_range_m:g})"),
+            (vf.relocate_speed_m_s > u.speed_m_s / 2, "vf.relocate_speed_m_s",
+             f"must not exceed half of uav.speed_m_s ({u.speed_m_s / 2:g}): the root "
+             "shares the S_max budget with its circle"),
+            (u.root_id >= u.count, "uav.root_id",
+             f"must be a node id below uav.count ({u.count})"),
+            (u.deploy_square_m > min(self.field.x_size_m, self.field.y_size_m), "uav.deploy_square_m",
+             "must fit inside the field"),
+            (2 * vf.circle_radius_m > min(self.field.x_size_m, self.field.y_size_m), "vf.circle_radius_m",
+             "circles must fit inside the field"),
+        ]
+        for failed, key, why in checks:
+            if failed:
+                raise ValueError(f"{key}: {why}")
+
+    def vf_params(self) -> VFParams:
+        """The core's view of the VF constants (S_uav = S_max, Table 1)."""
+        vf = self.vf
+        return VFParams(
+            r_circle=vf.circle_radius_m,
+            rho=vf.rho_m,
+            eta_a=vf.eta_a,
+            eta_r=vf.eta_r,
+            eta_s=vf.eta_s,
+            eta_c=vf.eta_c,
+            eta_d=vf.eta_d,
+            c_max=vf.c_max,
+            d_max=vf.d_max_m,
+            s_max=self.uav.speed_m_s,
+            s_uav=self.uav.speed_m_s,
+            dt=self.sim.dt_s,
+            relocate_speed=vf.relocate_speed_m_s,
+            phase_locked=vf.circle_phase == "locked",
+            damped=vf.damped,
+            follow_root=vf.follow_root,
+        )
+
+    def field_box(self) -> FieldBox:
+        return FieldBox(0.0, 0.0, self.field.x_size_m, self.field.y_size_m)
+
+    def with_overrides(self, overrides: dict[str, Any]) -> Config:
+        """A validated copy with dotted keys replaced (``{"uav.count": 80}``)."""
+        raw = msgspec.to_builtins(self)
+        for key, value in overrides.items():
+            _set_dotted(raw, key, value)
+        return _convert(raw, "<overrides>")
+
+
+_AT = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
+
+
+def _explain(err: msgspec.ValidationError) -> str:
+    """Turn msgspec's message into 'key: problem' with a dotted key."""
+    m = _AT.match(str(err))
+    assert m is not None
+    msg, path = m["msg"], (m["path"] or "").lstrip(".")
+    if unknown := re.match(r"Object contains unknown field `(.+)`", msg):
+        return f"{_join(path, unknown[1])}: unknown key"
+    if missing := re.match(r"Object missing required field `(.+)`", msg):
+        return f"{_join(path, missing[1])}: missing required key"
+    if own := re.match(r"^([A-Za-z_][\w.]*): (.*)$", msg, re.S):
+        return f"{_join(path, own[1])}: {own[2]}"
+    return f"{path or '<top>'}: {msg[:1].lower()}{msg[1:]}"
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _convert(raw: Any, source: str) -> Config:
+    try:
+        return msgspec.convert(raw, Config)
+    except msgspec.ValidationError as err:
+        raise ConfigError(f"{source}: {_explain(err)}") from None
+
+
+def _set_dotted(raw: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    if not all(parts):
+        raise ConfigError(f"--set {key}: empty key part")
+    node: Any = raw
+    for depth, part in enumerate(parts[:-1]):
+        child = node.get(part) if isinstance(node, dict) else None
+        if child is None:
+            child = node[part] = {}
+        if not isinstance(child, dict):
+            raise ConfigError(f"--set {key}: {'.'.join(parts[: depth + 1])} is not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def parse_overrides(items: tuple[str, ...] | list[str]) -> dict[str, Any]:
+    """``key=value`` strings to a dict; values are read as YAML scalars (80, 0.5, free)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected key=value")
+        try:
+            out[key.strip()] = yaml.safe_load(text) if text.strip() else ""
+        except yaml.YAMLError:
+            raise ConfigError(f"--set {key}: value {text!r} is not valid YAML") from None
+    return out
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
+    """Read, override and validate a config file; any problem raises one ConfigError."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read config ({err.strerror})") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark else ""
+        raise ConfigError(f"{path}: invalid YAML{where}") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: top level must be a mapping of sections")
+    for key, value in (overrides or {}).items():
+        _set_dotted(raw, key, value)
+    source = f"{path} (with --set)" if overrides else str(path)
+    return _convert(raw, source)

@@ -1,0 +1,121 @@
+"""From force to motion, eqs. (9)-(12), plus the geofence (SPEC sections 5-6).
+
+A node never moves more than S_max * dT_m per period: the circle part is capped at half of
+it by eq. (9), the local part approaches the other half by eq. (10), and a root moving
+toward a relocation target is capped at the same half.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from swarmctl.core.forces import unit
+from swarmctl.core.params import FieldBox, VFParams
+
+
+@njit(cache=True)
+def local_step_length(force_norm: float, s_max: float, dt: float) -> float:
+    """Eq. (10): Dist_L = (S_max dT_m / 2) exp(-1 / |F^L|), and 0 for a zero force."""
+    if not force_norm > 0.0:
+        return 0.0
+    return 0.5 * s_max * dt * math.exp(-1.0 / force_norm)
+
+
+@njit(cache=True)
+def root_step(
+    cx: float, cy: float, tx: float, ty: float, p: VFParams
+) -> tuple[float, float]:
+    """A root centre's move this period: straight toward its target (NaN: none) by
+    min(remaining, relocate_speed dT_m, S_max dT_m / 2)."""
+    if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(cx) and math.isfinite(cy)):
+        return 0.0, 0.0
+    ux, uy, remaining = unit(tx - cx, ty - cy)
+    step = min(remaining, p.relocate_speed * p.dt, 0.5 * p.s_max * p.dt)
+    return ux * step, uy * step
+
+
+@njit(cache=True)
+def vf_motion(
+    pos: np.ndarray,
+    centre: np.ndarray,
+    f_circle: np.ndarray,
+    f_local: np.ndarray,
+    stiffness: np.ndarray,
+    is_root: np.ndarray,
+    root_centre: np.ndarray,
+    root_target: np.ndarray,
+    p: VFParams,
+):
+    """Eqs. (9), (11), (12) and the root rule: next positions and next centres.
+
+    A root's centre holds still unless it has a relocation target (``root_target`` of a
+    root row is its own target). Monitors move centre and drone by u(F^L) Dist_L; with
+    ``follow_root`` they add their root's step, computed from the root's broadcast centre
+    and target, and the sum is capped at S_max dT_m / 2. The drone adds u(F^C) Dist_C.
+    With ``damped``, Dist_L never exceeds |F^L| / stiffness, the distance at which the
+    linearised formation force would vanish: a step never jumps past the equilibrium, so
+    a stiff lattice does not chatter (README, deviations).
+    """
+    n_rows = f_circle.shape[0]
+    half = 0.5 * p.s_max * p.dt
+    pos_next = np.empty((n_rows, 2))
+    centre_next = np.empty((n_rows, 2))
+    for i in range(n_rows):
+        ucx, ucy, fc = unit(f_circle[i, 0], f_circle[i, 1])
+        dist_c = min(p.eta_d * fc * p.dt, half)
+        if is_root[i]:
+            mx, my = root_step(
+                centre[i, 0], centre[i, 1], root_target[i, 0], root_target[i, 1], p
+            )
+        else:
+            ux, uy, fl = unit(f_local[i, 0], f_local[i, 1])
+            dist_l = local_step_length(fl, p.s_max, p.dt)
+            if p.damped and stiffness[i] > 0.0:
+                dist_l = min(dist_l, fl / stiffness[i])
+            mx = ux * dist_l
+            my = uy * dist_l
+            if p.follow_root:
+                dx, dy = root_step(
+                    root_centre[i, 0], root_centre[i, 1], root_target[i, 0], root_target[i, 1], p
+                )
+                mx += dx
+                my += dy
+                norm = math.sqrt(mx * mx + my * my)
+                if norm > half:
+                    mx *= half / norm
+                    my *= half / norm
+        pos_next[i, 0] = pos[i, 0] + ucx * dist_c + mx
+        pos_next[i, 1] = pos[i, 1] + ucy * dist_c + my
+        centre_next[i, 0] = centre[i, 0] + mx
+        centre_next[i, 1] = centre[i, 1] + my
+    return pos_next, centre_next
+
+
+@njit(cache=True)
+def _clip(xy: np.ndarray, lo_x: float, lo_y: float, hi_x: float, hi_y: float) -> np.ndarray:
+    out = np.empty_like(xy)
+    for i in range(xy.shape[0]):
+        out[i, 0] = min(max(xy[i, 0], lo_x), hi_x)
+        out[i, 1] = min(max(xy[i, 1], lo_y), hi_y)
+    return out
+
+
+def clip_to_box(xy: np.ndarray, box: FieldBox, margin: float = 0.0) -> np.ndarray:
+    """Geofence: clip points into the box shrunk by ``margin`` (projection, never expands).
+
+    Projection onto a convex set is non-expansive, so clipping a step that starts inside
+    the fence never lengthens it: the S_max bound survives the geofence. A margin wider
+    than the box collapses that axis to its middle line.
+    """
+    mid_x = 0.5 * (box.x_min + box.x_max)
+    mid_y = 0.5 * (box.y_min + box.y_max)
+    return _clip(
+        np.asarray(xy, dtype=np.float64),
+        min(box.x_min + margin, mid_x),
+        min(box.y_min + margin, mid_y),
+        max(box.x_max - margin, mid_x),
+        max(box.y_max - margin, mid_y),
+    )

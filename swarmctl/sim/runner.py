@@ -1,0 +1,169 @@
+"""Batch simulation of the paper's scenario: many seeds stepped together as one swarm.
+
+Each seed owns three independent random streams (deployment, events, motion) spawned from
+``np.random.SeedSequence(seed)``, so a seed gives the same numbers whether it runs alone
+or in a batch, and every algorithm of one seed faces the same deployment and events.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+from swarmctl.config import Config
+from swarmctl.core.events import (
+    EventModel,
+    EventSet,
+    detect_events,
+    event_detection_ratio,
+    generate_events,
+)
+from swarmctl.core.network import component_labels, keys_connected
+from swarmctl.sim.algorithms import ALGORITHMS
+from swarmctl.sim.swarm import Swarm
+
+
+def seed_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """(deployment, events, motion) generators of one seed."""
+    deploy, events, motion = np.random.SeedSequence(seed).spawn(3)
+    return np.random.default_rng(deploy), np.random.default_rng(events), np.random.default_rng(motion)
+
+
+def deploy_positions(config: Config, rng: np.random.Generator) -> np.ndarray:
+    """Fig. 8: uniform in a square of side ``deploy_square_m`` at the field centre."""
+    mid = np.array([config.field.x_size_m, config.field.y_size_m]) / 2
+    half = config.uav.deploy_square_m / 2
+    return rng.uniform(mid - half, mid + half, size=(config.uav.count, 2))
+
+
+def make_events(config: Config, model: EventModel, rng: np.random.Generator) -> EventSet:
+    ev = config.events
+    reg = ev.regional
+    return generate_events(
+        rng, model, ev.count, config.sim.duration_s, config.field_box(), ev.dt_min_s,
+        ev.dt_max_s, ev.lam, ev.mobile_speed_max_m_s, (reg.alpha, reg.beta, reg.gamma),
+        (reg.b_fraction, reg.c_fraction),
+    )
+
+
+class Simulation:
+    """S seeds of one algorithm stepped together; tracks of every node at every period."""
+
+    def __init__(self, config: Config, algorithm: str, seeds: Sequence[int]):
+        if algorithm not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(ALGORITHMS)}")
+        self.config = config
+        self.seeds = list(seeds)
+        streams = [seed_streams(s) for s in self.seeds]
+        initial = np.stack([deploy_positions(config, d) for d, _, _ in streams])
+        self.event_rngs = [e for _, e, _ in streams]
+        self.swarm = Swarm.deploy(initial, config.uav.root_id)
+        self.stepper = ALGORITHMS[algorithm](config, [m for _, _, m in streams], self.swarm)
+        self.dt = config.sim.dt_s
+        self.n_steps = round(config.sim.duration_s / self.dt)
+        s, n = len(self.seeds), config.uav.count
+        self.tracks = np.full((self.n_steps + 1, s, n, 2), np.nan)
+        self.tracks[0] = self.swarm.pos.reshape(s, n, 2)
+        self.connected = np.zeros((self.n_steps, s), dtype=bool)
+        self.k = 0
+
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.arange(self.k + 1) * self.dt
+
+    def step(self) -> None:
+        """One period dT_m for every world; records positions and connectivity."""
+        if self.k >= self.n_steps:
+            raise RuntimeError("simulation already ran its full duration")
+        swarm = self.swarm
+        ptr, idx = self.stepper.step(swarm, self.t)
+        self.connected[self.k] = self._worlds_connected(ptr, idx)
+        self.k += 1
+        self.tracks[self.k] = swarm.pos.reshape(swarm.n_worlds, swarm.n_nodes, 2)
+
+    def run(self, until_s: float | None = None) -> None:
+        """Step until ``until_s`` (default: the configured duration, which it cannot pass)."""
+        last = self.n_steps if until_s is None else round(until_s / self.dt)
+        if last > self.n_steps:
+            raise ValueError(
+                f"cannot run to {until_s:g} s: sim.duration_s is {self.n_steps * self.dt:g} s"
+            )
+        while self.k < last:
+            self.step()
+
+    def _worlds_connected(self, ptr: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Per world: is every network (channel) of it one connected component?"""
+        swarm = self.swarm
+        keys, ok = keys_connected(component_labels(ptr, idx), swarm.key(), swarm.alive)
+        out = np.ones(swarm.n_worlds, dtype=bool)
+        np.logical_and.at(out, keys // swarm.n_nodes, ok)
+        return out
+
+
+@dataclass(frozen=True)
+class RunResult:
+    algorithm: str
+    events: str
+    seeds: list[int]
+    edr: list[float]
+    connected_fraction: list[float]
+    wall_s: float
+
+    @property
+    def edr_mean(self) -> float:
+        return float(np.mean(self.edr))
+
+    @property
+    def edr_ci95(self) -> float:
+        return ci95_halfwidth(self.edr)
+
+
+def ci95_halfwidth(values: Sequence[float]) -> float:
+    """Half-width of the 95% t-interval of the mean (0 for a single value)."""
+    n = len(values)
+    if n < 2:
+        return 0.0
+    sem = float(np.std(values, ddof=1)) / math.sqrt(n)
+    return float(stats.t.ppf(0.975, n - 1) * sem)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """A finished batch: the simulation, its events per seed and what was detected."""
+
+    sim: Simulation
+    events: list[EventSet]
+    detected: list[np.ndarray]
+    result: RunResult
+
+
+def simulate(
+    config: Config, algorithm: str, model: EventModel, seeds: Sequence[int]
+) -> Outcome:
+    """Run ``seeds`` as one batch for the configured duration and score the EDR."""
+    started = time.perf_counter()
+    sim = Simulation(config, algorithm, seeds)
+    sim.run()
+    events = [make_events(config, model, rng) for rng in sim.event_rngs]
+    times = sim.times
+    r_s = config.uav.sensing_range_m
+    detected = [detect_events(times, sim.tracks[:, w], ev, r_s) for w, ev in enumerate(events)]
+    edr = [event_detection_ratio(d, ev, config.sim.duration_s) for d, ev in zip(detected, events)]
+    result = RunResult(
+        algorithm=algorithm,
+        events=model.value,
+        seeds=list(seeds),
+        edr=edr,
+        connected_fraction=sim.connected.mean(axis=0).tolist(),
+        wall_s=time.perf_counter() - started,
+    )
+    return Outcome(sim, events, detected, result)
