@@ -2,9 +2,9 @@
 # paper does not give. Units are in the key names; frames: swarm ENU, metres.
 seed: 0                      # base seed: a run of --seeds N uses seed, seed+1, ..., seed+N-1
 
-field:                       # Table 1: 1500 m x 1500 m, [0, X] x [0, Y] in the swarm frame
-  x_size_m: 1500
-  y_size_m: 1500
+field:                       # [0, X] x [0, Y] in the swarm frame
+  x_size_m: 1500             # Table 1: 1500 m x 1500 m
+  y_size_m: 1500             # Table 1
 
 sim:
   duration_s: 1000           # Table 1: simulation time
@@ -60,8 +60,8 @@ baselines:
     # VirFID's own best settings: the highest static EDR of a sweep over eta_a, eta_r and
     # the cap (docs/tuning.md) among settings whose drones do not chatter at rest. Stiff
     # repulsion spreads the swarm at full speed; a weak attraction keeps it connected.
-    eta_a: 0.005
-    eta_r: 5.0
+    eta_a: 0.005             # weak attraction: keeps the lattice together without chattering
+    eta_r: 5.0               # stiff repulsion: spreads at full speed to rho, then stops
     damped: false            # VirFID spreads faster without VF's no-overshoot cap (and does not chatter)
   rw_correlated:
     turn_sigma_deg: 10       # heading persists, perturbed by N(0, 10 deg) per period

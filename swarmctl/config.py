@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import msgspec
 import yaml
@@ -124,23 +124,40 @@ class Config(_Section):
     def __post_init__(self) -> None:
         u, vf = self.uav, self.vf
         checks = [
-            (vf.circle_radius_m > u.sensing_range_m, "vf.circle_radius_m",
-             f"must not exceed uav.sensing_range_m ({u.sensing_range_m:g}): the circle "
-             "would leave holes inside its own sensing footprint"),
-            (vf.rho_m >= u.comm_range_m, "vf.rho_m",
-             f"must be below uav.comm_range_m ({u.comm_range_m:g}): neighbours at rho "
-             "must still hear each other"),
-            (self.baselines.virfid.rho_m >= u.comm_range_m, "baselines.virfid.rho_m",
-             f"must be below uav.comm_range_m ({u.comm_range_m:g})"),
-            (vf.relocate_speed_m_s > u.speed_m_s / 2, "vf.relocate_speed_m_s",
-             f"must not exceed half of uav.speed_m_s ({u.speed_m_s / 2:g}): the root "
-             "shares the S_max budget with its circle"),
-            (u.root_id >= u.count, "uav.root_id",
-             f"must be a node id below uav.count ({u.count})"),
-            (u.deploy_square_m > min(self.field.x_size_m, self.field.y_size_m), "uav.deploy_square_m",
-             "must fit inside the field"),
-            (2 * vf.circle_radius_m > min(self.field.x_size_m, self.field.y_size_m), "vf.circle_radius_m",
-             "circles must fit inside the field"),
+            (
+                vf.circle_radius_m > u.sensing_range_m,
+                "vf.circle_radius_m",
+                f"must not exceed uav.sensing_range_m ({u.sensing_range_m:g}): the circle "
+                "would leave holes inside its own sensing footprint",
+            ),
+            (
+                vf.rho_m >= u.comm_range_m,
+                "vf.rho_m",
+                f"must be below uav.comm_range_m ({u.comm_range_m:g}): neighbours at rho "
+                "must still hear each other",
+            ),
+            (
+                self.baselines.virfid.rho_m >= u.comm_range_m,
+                "baselines.virfid.rho_m",
+                f"must be below uav.comm_range_m ({u.comm_range_m:g})",
+            ),
+            (
+                vf.relocate_speed_m_s > u.speed_m_s / 2,
+                "vf.relocate_speed_m_s",
+                f"must not exceed half of uav.speed_m_s ({u.speed_m_s / 2:g}): the root "
+                "shares the S_max budget with its circle",
+            ),
+            (u.root_id >= u.count, "uav.root_id", f"must be a node id below uav.count ({u.count})"),
+            (
+                u.deploy_square_m > min(self.field.x_size_m, self.field.y_size_m),
+                "uav.deploy_square_m",
+                "must fit inside the field",
+            ),
+            (
+                2 * vf.circle_radius_m > min(self.field.x_size_m, self.field.y_size_m),
+                "vf.circle_radius_m",
+                "circles must fit inside the field",
+            ),
         ]
         for failed, key, why in checks:
             if failed:
@@ -191,9 +208,21 @@ def _explain(err: msgspec.ValidationError) -> str:
         return f"{_join(path, unknown[1])}: unknown key"
     if missing := re.match(r"Object missing required field `(.+)`", msg):
         return f"{_join(path, missing[1])}: missing required key"
+    if msg.startswith("Invalid enum value"):
+        choices = _literal_choices(path)
+        return f"{path}: expected one of {', '.join(choices)}, {msg[:1].lower()}{msg[1:]}"
     if own := re.match(r"^([A-Za-z_][\w.]*): (.*)$", msg, re.S):
         return f"{_join(path, own[1])}: {own[2]}"
     return f"{path or '<top>'}: {msg[:1].lower()}{msg[1:]}"
+
+
+def _literal_choices(path: str) -> list[str]:
+    """The allowed values of the Literal field at a dotted path of Config."""
+    tp: Any = Config
+    for part in path.split("."):
+        fields = {f.encode_name: f.type for f in msgspec.structs.fields(tp)}
+        tp = fields[part]
+    return [str(v) for v in get_args(tp)]
 
 
 def _join(path: str, key: str) -> str:

@@ -50,8 +50,13 @@ def correlated_walk_step(
 
 @njit(cache=True)
 def virfid_forces(
-    pos: np.ndarray, ids: np.ndarray, ptr: np.ndarray, idx: np.ndarray,
-    rho: float, eta_a: float, eta_r: float,
+    pos: np.ndarray,
+    ids: np.ndarray,
+    ptr: np.ndarray,
+    idx: np.ndarray,
+    rho: float,
+    eta_a: float,
+    eta_r: float,
 ) -> np.ndarray:
     """VirFID's formation force, eq. (1): eq. (4)'s law on drone positions, no circle.
 

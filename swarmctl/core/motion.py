@@ -25,9 +25,7 @@ def local_step_length(force_norm: float, s_max: float, dt: float) -> float:
 
 
 @njit(cache=True)
-def root_step(
-    cx: float, cy: float, tx: float, ty: float, p: VFParams
-) -> tuple[float, float]:
+def root_step(cx: float, cy: float, tx: float, ty: float, p: VFParams) -> tuple[float, float]:
     """A root centre's move this period: straight toward its target (NaN: none) by
     min(remaining, relocate_speed dT_m, S_max dT_m / 2)."""
     if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(cx) and math.isfinite(cy)):
@@ -67,9 +65,7 @@ def vf_motion(
         ucx, ucy, fc = unit(f_circle[i, 0], f_circle[i, 1])
         dist_c = min(p.eta_d * fc * p.dt, half)
         if is_root[i]:
-            mx, my = root_step(
-                centre[i, 0], centre[i, 1], root_target[i, 0], root_target[i, 1], p
-            )
+            mx, my = root_step(centre[i, 0], centre[i, 1], root_target[i, 0], root_target[i, 1], p)
         else:
             ux, uy, fl = unit(f_local[i, 0], f_local[i, 1])
             dist_l = local_step_length(fl, p.s_max, p.dt)

@@ -299,9 +299,7 @@ def plan_split(
     members = members[order]
     sub_key = np.zeros(members.size, dtype=np.int64)
     sub_alive = np.ones(members.size, dtype=bool)
-    ptr, idx = neighbour_csr(
-        pos[members], sub_key, sub_alive, ids[members], r_comm, members.size
-    )
+    ptr, idx = neighbour_csr(pos[members], sub_key, sub_alive, ids[members], r_comm, members.size)
     root_local = int(np.flatnonzero(is_root[members])[0])
     leaves = bfs_leaf_set(root_local, ptr, idx)
     dist = np.hypot(centre[members, 0] - area[0], centre[members, 1] - area[1])

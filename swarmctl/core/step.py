@@ -53,7 +53,14 @@ def vf_step(
         centre, cohesion, root_centre, is_root, ids, ptr, idx, params
     )
     pos_next, centre_next = vf_motion(
-        pos, centre, f_circle, f_form + f_coh, stiffness, is_root, root_centre, root_target,
+        pos,
+        centre,
+        f_circle,
+        f_form + f_coh,
+        stiffness,
+        is_root,
+        root_centre,
+        root_target,
         params,
     )
     return VFStep(

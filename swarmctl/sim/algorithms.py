@@ -64,8 +64,18 @@ class VirtualForce:
         p = self.params
         cohesion = cohesion_value(swarm.centre, root_centre, swarm.is_root, p.c_max, p.d_max)
         nxt = vf_step(
-            swarm.pos, swarm.centre, cohesion, root_centre, root_target, swarm.is_root,
-            swarm.ids, ptr, idx, t, p, self.box,
+            swarm.pos,
+            swarm.centre,
+            cohesion,
+            root_centre,
+            root_target,
+            swarm.is_root,
+            swarm.ids,
+            ptr,
+            idx,
+            t,
+            p,
+            self.box,
         )
         if swarm.alive.all():
             swarm.pos, swarm.centre = nxt.pos, nxt.centre

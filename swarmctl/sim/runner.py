@@ -31,7 +31,11 @@ from swarmctl.sim.swarm import Swarm
 def seed_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
     """(deployment, events, motion) generators of one seed."""
     deploy, events, motion = np.random.SeedSequence(seed).spawn(3)
-    return np.random.default_rng(deploy), np.random.default_rng(events), np.random.default_rng(motion)
+    return (
+        np.random.default_rng(deploy),
+        np.random.default_rng(events),
+        np.random.default_rng(motion),
+    )
 
 
 def deploy_positions(config: Config, rng: np.random.Generator) -> np.ndarray:
@@ -45,8 +49,16 @@ def make_events(config: Config, model: EventModel, rng: np.random.Generator) -> 
     ev = config.events
     reg = ev.regional
     return generate_events(
-        rng, model, ev.count, config.sim.duration_s, config.field_box(), ev.dt_min_s,
-        ev.dt_max_s, ev.lam, ev.mobile_speed_max_m_s, (reg.alpha, reg.beta, reg.gamma),
+        rng,
+        model,
+        ev.count,
+        config.sim.duration_s,
+        config.field_box(),
+        ev.dt_min_s,
+        ev.dt_max_s,
+        ev.lam,
+        ev.mobile_speed_max_m_s,
+        (reg.alpha, reg.beta, reg.gamma),
         (reg.b_fraction, reg.c_fraction),
     )
 
@@ -62,7 +74,9 @@ class Simulation:
         streams = [seed_streams(s) for s in self.seeds]
         initial = np.stack([deploy_positions(config, d) for d, _, _ in streams])
         self.event_rngs = [e for _, e, _ in streams]
-        self.swarm = Swarm.deploy(initial, config.uav.root_id)
+        self.swarm = Swarm.deploy(
+            initial, config.uav.root_id, config.field_box(), config.vf.circle_radius_m
+        )
         self.stepper = ALGORITHMS[algorithm](config, [m for _, _, m in streams], self.swarm)
         self.dt = config.sim.dt_s
         self.n_steps = round(config.sim.duration_s / self.dt)
@@ -146,9 +160,7 @@ class Outcome:
     result: RunResult
 
 
-def simulate(
-    config: Config, algorithm: str, model: EventModel, seeds: Sequence[int]
-) -> Outcome:
+def simulate(config: Config, algorithm: str, model: EventModel, seeds: Sequence[int]) -> Outcome:
     """Run ``seeds`` as one batch for the configured duration and score the EDR."""
     started = time.perf_counter()
     sim = Simulation(config, algorithm, seeds)
@@ -157,7 +169,10 @@ def simulate(
     times = sim.times
     r_s = config.uav.sensing_range_m
     detected = [detect_events(times, sim.tracks[:, w], ev, r_s) for w, ev in enumerate(events)]
-    edr = [event_detection_ratio(d, ev, config.sim.duration_s) for d, ev in zip(detected, events)]
+    edr = [
+        event_detection_ratio(d, ev, config.sim.duration_s)
+        for d, ev in zip(detected, events, strict=True)
+    ]
     result = RunResult(
         algorithm=algorithm,
         events=model.value,

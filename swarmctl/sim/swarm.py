@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from swarmctl.core.network import apply_split, merge_channels, plan_split, SplitPlan
+from swarmctl.core.network import Refused, SplitPlan, apply_split, merge_channels, plan_split
+from swarmctl.core.params import FieldBox
 
 
 @njit(cache=True)
@@ -45,9 +46,13 @@ class Swarm:
     is_root: np.ndarray  # (S*N,) bool
     alive: np.ndarray  # (S*N,) bool
     target: np.ndarray  # (S*N, 2) relocation target of roots, NaN: none
+    fence: FieldBox  # geofence; relocation targets must keep circles inside it
+    fence_margin: float  # R_circle
 
     @classmethod
-    def deploy(cls, initial_pos: np.ndarray, root_id: int) -> Swarm:
+    def deploy(
+        cls, initial_pos: np.ndarray, root_id: int, fence: FieldBox, fence_margin: float
+    ) -> Swarm:
         """(S, N, 2) initial positions; every node on channel ``root_id``, centre = position."""
         n_worlds, n_nodes, _ = initial_pos.shape
         rows = n_worlds * n_nodes
@@ -63,6 +68,8 @@ class Swarm:
             is_root=ids == root_id,
             alive=np.ones(rows, dtype=bool),
             target=np.full((rows, 2), np.nan),
+            fence=fence,
+            fence_margin=fence_margin,
         )
 
     @property
@@ -83,7 +90,12 @@ class Swarm:
 
     # ground-station operations ------------------------------------------------------
     def relocate(self, world: int, channel: int, point: tuple[float, float]) -> None:
-        """Give the root of ``channel`` a relocation target; members follow by cohesion."""
+        """Give the root of ``channel`` a relocation target; members follow.
+
+        A target whose circle would not fit inside the geofence is refused: clipping it
+        silently would park the network somewhere the operator did not ask for.
+        """
+        self._check_inside(point)
         rows = self.rows_of(world)
         hit = self.is_root[rows] & (self.channel[rows] == channel)
         if not hit.any():
@@ -94,10 +106,19 @@ class Swarm:
         self, world: int, channel: int, area: tuple[float, float], count: int, r_comm: float
     ) -> SplitPlan:
         """Algorithm 1 on one world; all-or-nothing (a refusal raises, nothing changes)."""
+        self._check_inside(area)
         rows = self.rows_of(world)
         plan = plan_split(
-            self.ids[rows], self.pos[rows], self.centre[rows], self.channel[rows],
-            self.is_root[rows], self.alive[rows], channel, area, count, r_comm,
+            self.ids[rows],
+            self.pos[rows],
+            self.centre[rows],
+            self.channel[rows],
+            self.is_root[rows],
+            self.alive[rows],
+            channel,
+            area,
+            count,
+            r_comm,
         )
         self.channel[rows], self.is_root[rows] = apply_split(
             self.ids[rows], self.channel[rows], self.is_root[rows], plan
@@ -111,3 +132,11 @@ class Swarm:
             self.channel[rows], self.is_root[rows], self.alive[rows], src, dst
         )
         self.target[rows][~self.is_root[rows]] = np.nan
+
+    def _check_inside(self, point: tuple[float, float]) -> None:
+        x, y = point
+        f, m = self.fence, self.fence_margin
+        if not (f.x_min + m <= x <= f.x_max - m and f.y_min + m <= y <= f.y_max - m):
+            raise Refused(
+                f"target ({x:g}, {y:g}) is outside the geofence (circles need {m:g} m inside)"
+            )

@@ -1,0 +1,196 @@
+"""The ``swarmctl`` command.
+
+User errors (bad config, bad values) end with one ``Error: ...`` line and exit code 2;
+results go to stdout, progress and diagnostics to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from swarmctl.config import Config, ConfigError, load_config, parse_overrides
+
+DEFAULT_CONFIG = Path("configs/paper.yaml")
+ALGORITHM_NAMES = ("vf", "virfid", "rw", "rw-correlated")
+EVENT_MODELS = ("static", "mobile", "regional")
+
+
+class UserError(click.ClickException):
+    """A problem with what the user asked for: one line, exit code 2."""
+
+    exit_code = 2
+
+
+def _load(config_path: Path, overrides: tuple[str, ...]) -> Config:
+    try:
+        return load_config(config_path, parse_overrides(overrides))
+    except ConfigError as err:
+        raise UserError(str(err)) from None
+
+
+def _prepare_output(path: Path) -> Path:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"{path}: cannot create its folder ({err.strerror})") from None
+    return path
+
+
+config_option = click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=DEFAULT_CONFIG,
+    show_default=True,
+    help="YAML configuration file.",
+)
+set_option = click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Override a config key, e.g. --set uav.count=80 (repeatable).",
+)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="swarmctl")
+def cli() -> None:
+    """Virtual-force controller for large MAVLink drone swarms."""
+
+
+@cli.command()
+@config_option
+@click.option("--algorithm", type=click.Choice(ALGORITHM_NAMES), default="vf", show_default=True)
+@click.option(
+    "--events", "events_model", type=click.Choice(EVENT_MODELS), default="static", show_default=True
+)
+@click.option(
+    "--seeds",
+    type=click.IntRange(min=1),
+    default=20,
+    show_default=True,
+    help="Number of seeds: config seed, seed+1, ...",
+)
+@set_option
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
+@click.option(
+    "--plot",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Write a PNG of seed 0: tracks, circle centres, events detected/missed.",
+)
+def simulate(
+    config_path: Path,
+    algorithm: str,
+    events_model: str,
+    seeds: int,
+    overrides: tuple[str, ...],
+    as_json: bool,
+    plot: Path | None,
+) -> None:
+    """Run the paper's scenario in the batch simulator and report the EDR."""
+    from swarmctl.core.events import EventModel
+    from swarmctl.sim.runner import simulate as run
+
+    config = _load(config_path, overrides)
+    if plot is not None and plot.suffix.lower() != ".png":
+        raise UserError(f"--plot {plot}: expected a .png file name")
+    seed_list = [config.seed + k for k in range(seeds)]
+    outcome = run(config, algorithm, EventModel(events_model), seed_list)
+    r = outcome.result
+    if plot is not None:
+        from swarmctl.sim.plot import plot_run
+
+        plot_run(outcome, _prepare_output(plot))
+    connected = sum(r.connected_fraction) / len(r.connected_fraction)
+    if as_json:
+        click.echo(
+            json.dumps(
+                {
+                    "algorithm": r.algorithm,
+                    "events": r.events,
+                    "seeds": r.seeds,
+                    "edr_mean": r.edr_mean,
+                    "edr_ci95": r.edr_ci95,
+                    "edr": r.edr,
+                    "connected_fraction": connected,
+                    "wall_s": r.wall_s,
+                }
+            )
+        )
+        return
+    click.echo(
+        f"{r.algorithm}, {r.events} events, {len(r.seeds)} seeds "
+        f"({r.seeds[0]}..{r.seeds[-1]}): EDR {r.edr_mean:.3f} +/- {r.edr_ci95:.3f} (95% CI); "
+        f"networks connected in {100 * connected:.1f}% of periods; {r.wall_s:.2f} s"
+    )
+    if plot is not None:
+        click.echo(f"plot: {plot}")
+
+
+@cli.command()
+@config_option
+@click.option(
+    "--figure",
+    type=click.Choice(["11", "12", "13", "all"]),
+    default="all",
+    show_default=True,
+    help="11 static, 12 mobile, 13 regional events.",
+)
+@click.option("--seeds", type=click.IntRange(min=1), default=20, show_default=True)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Folder for figN.csv and figN.png.",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Worker processes [default: number of cores, at most 4].",
+)
+@set_option
+def experiment(
+    config_path: Path,
+    figure: str,
+    seeds: int,
+    out_dir: Path,
+    workers: int | None,
+    overrides: tuple[str, ...],
+) -> None:
+    """Reproduce Figs. 11-13: EDR vs UAV count, speed and event duration."""
+    from tqdm import tqdm
+
+    from swarmctl.sim.experiment import FIGURES, default_workers, plan, run_experiment, write_csv
+    from swarmctl.sim.plot import plot_figure
+
+    config = _load(config_path, overrides)
+    figures = sorted(FIGURES) if figure == "all" else [int(figure)]
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"--out {out_dir}: cannot create it ({err.strerror})") from None
+    seed_list = [config.seed + k for k in range(seeds)]
+    with tqdm(total=len(plan(figures)), desc="sweep points", unit="pt", file=sys.stderr) as bar:
+        points = run_experiment(
+            config, figures, seed_list, workers or default_workers(), lambda _p: bar.update()
+        )
+    for fig in figures:
+        mine = [p for p in points if p.job.figure == fig]
+        write_csv(mine, out_dir / f"fig{fig}.csv")
+        plot_figure(mine, fig, out_dir / f"fig{fig}.png")
+        click.echo(f"figure {fig}: {out_dir / f'fig{fig}.csv'}, {out_dir / f'fig{fig}.png'}")
+
+
+def main() -> None:
+    cli(prog_name="swarmctl")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,77 @@
+"""The agent's one-row step is bit-for-bit the simulator's row for the same situation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swarmctl.core.forces import cohesion_value
+from swarmctl.core.network import neighbour_csr
+from swarmctl.core.step import node_step, vf_step
+from swarmctl.sim.runner import Simulation
+
+
+@pytest.fixture(scope="module")
+def mid_flight(paper):
+    """Seed 3 after 40 s of forming, then split, a relocation target and a dead drone."""
+    sim = Simulation(paper, "vf", [3])
+    sim.run(40)
+    swarm = sim.swarm
+    swarm.split(0, 0, (1200.0, 1200.0), 12, paper.uav.comm_range_m)
+    swarm.relocate(0, 0, (600.0, 700.0))
+    swarm.alive[17] = False
+    sim.run(45)
+    return sim
+
+
+@pytest.mark.parametrize("locked", [True, False])
+def test_node_step_equals_batch_row(paper, mid_flight, locked):
+    params = paper.vf_params()._replace(phase_locked=locked)
+    s = mid_flight.swarm
+    t = mid_flight.t
+    key, r_comm, box = s.key(), paper.uav.comm_range_m, paper.field_box()
+    root_centre, root_target = s.root_view()
+    cohesion = cohesion_value(s.centre, root_centre, s.is_root, params.c_max, params.d_max)
+    ptr, idx = neighbour_csr(s.pos, key, s.alive, s.ids, r_comm, len(s.ids))
+    batch = vf_step(
+        s.pos,
+        s.centre,
+        cohesion,
+        root_centre,
+        root_target,
+        s.is_root,
+        s.ids,
+        ptr,
+        idx,
+        t,
+        params,
+        box,
+    )
+    rng = np.random.default_rng(0)
+    checked = 0
+    for i in np.flatnonzero(s.alive):
+        heard = rng.permutation(np.flatnonzero(np.arange(len(s.ids)) != i))  # any order
+        rows = np.concatenate([[i], heard])
+        mine = node_step(
+            s.ids[rows],
+            s.pos[rows],
+            s.centre[rows],
+            s.channel[rows],
+            cohesion[rows],
+            s.alive[rows],
+            bool(s.is_root[i]),
+            root_centre[i],
+            root_target[i],
+            t,
+            params,
+            box,
+            r_comm,
+        )
+        for field in mine._fields:
+            assert np.array_equal(getattr(mine, field)[0], getattr(batch, field)[i]), (i, field)
+        checked += 1
+    assert checked == 49
+    # the situation really exercised every term: two channels, a moving root, formation
+    assert len(set(s.channel.tolist())) == 2 and np.isfinite(root_target).any()
+    assert (np.linalg.norm(batch.f_formation, axis=1) > 0).sum() > 40
+    assert (np.linalg.norm(batch.f_cohesion, axis=1) > 0).sum() > 40

@@ -1,0 +1,189 @@
+"""The VF network forms, relocates, splits and merges as SPEC sections 4 and 7 describe.
+
+Relocation, split and merge run in a 5000 m x 4000 m field: 50 drones at rho = 190 m fill
+most of the paper's 1500 m field, so moving a network there would only press it against
+the geofence. Runs are deterministic, so each bound below is checked on six fixed seeds.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from swarmctl.core.network import Refused, component_labels, neighbour_csr
+from swarmctl.sim.runner import Simulation
+
+SEEDS = range(6)
+
+
+def nearest_centre_distances(centres: np.ndarray) -> np.ndarray:
+    d, _ = cKDTree(centres).query(centres, k=2)
+    return d[:, 1]
+
+
+def test_fig8_deployment_forms_a_connected_lattice_at_rho(paper):
+    seeds = range(10)
+    sim = Simulation(paper, "vf", seeds)
+    sim.run(300)
+    assert sim.connected[sim.k - 1].all()  # comm graph connected at 300 s, every seed
+    rho, r_circle = paper.vf.rho_m, paper.vf.circle_radius_m
+    for w in seeds:
+        nn = nearest_centre_distances(sim.swarm.centre[sim.swarm.rows_of(w)])
+        assert abs(np.median(nn) - rho) <= 0.1 * rho, (w, np.median(nn))
+        assert nn.min() > 2 * r_circle, (w, nn.min())
+
+
+def channel_positions(sim, w, channel):
+    rows = sim.swarm.rows_of(w)
+    mask = sim.swarm.channel[rows] == channel
+    return sim.swarm.pos[rows][mask], sim.swarm.centre[rows][mask]
+
+
+@pytest.fixture(scope="module")
+def story(paper):
+    """Form 300 s, relocate 500 m east, split 20 toward a second site, merge back."""
+    cfg = paper.with_overrides(
+        {"field.x_size_m": 5000, "field.y_size_m": 4000, "sim.duration_s": 2300}
+    )
+    sim = Simulation(cfg, "vf", SEEDS)
+    swarm = sim.swarm
+    r_comm = cfg.uav.comm_range_m
+    log: dict[str, object] = {"cfg": cfg}
+    sim.run(300)
+    log["formed"] = [swarm.centre[swarm.rows_of(w)].copy() for w in SEEDS]
+    for w in SEEDS:
+        root = swarm.centre[swarm.rows_of(w)][0]
+        swarm.relocate(w, 0, (root[0] + 500.0, root[1]))
+    k0 = sim.k
+    sim.run(300 + 500 / cfg.vf.relocate_speed_m_s + 200)
+    log["relocation_connected"] = sim.connected[k0 : sim.k].copy()
+    log["relocated"] = [swarm.centre[swarm.rows_of(w)].copy() for w in SEEDS]
+    plans, areas = [], []
+    for w in SEEDS:
+        centres = swarm.centre[swarm.rows_of(w)]
+        areas.append((float(centres[:, 0].max() + 600.0), float(centres[0, 1])))
+        plans.append(swarm.split(w, 0, areas[-1], 20, r_comm))
+    log["plans"], log["areas"] = plans, areas
+    k1 = sim.k
+    sim.run(sim.t + 900)
+    log["split_connected"] = sim.connected[k1 : sim.k].copy()
+    log["split"] = {
+        w: (channel_positions(sim, w, 0), channel_positions(sim, w, plans[w].new_root))
+        for w in SEEDS
+    }
+    log["new_roots"] = [swarm.centre[swarm.rows_of(w)][plans[w].new_root].copy() for w in SEEDS]
+    for w in SEEDS:
+        swarm.merge(w, plans[w].new_root, 0)
+    k2 = sim.k
+    sim.run()
+    log["merge_connected"] = sim.connected[k2 : sim.k].copy()
+    log["sim"] = sim
+    return log
+
+
+def test_relocation_keeps_the_network_connected_every_period(story):
+    assert story["relocation_connected"].all()
+
+
+def test_relocated_members_gather_around_the_new_root_centre(story):
+    # Bound: the network arrives at least as gathered around its root as it left. The
+    # root moves the full 500 m; the members' centroid ends no farther from the root than
+    # before plus 25 m (follow_root carries the lattice, cohesion keeps re-centring it),
+    # and no member ends farther from the root than 110% of the farthest one before.
+    for w in SEEDS:
+        before, after = story["formed"][w], story["relocated"][w]
+        assert np.allclose(after[0] - before[0], [500.0, 0.0])
+        offset_before = np.linalg.norm(before[1:].mean(axis=0) - before[0])
+        offset_after = np.linalg.norm(after[1:].mean(axis=0) - after[0])
+        assert offset_after <= offset_before + 25.0, (w, offset_before, offset_after)
+        reach_before = np.linalg.norm(before - before[0], axis=1).max()
+        reach_after = np.linalg.norm(after - after[0], axis=1).max()
+        assert reach_after <= 1.1 * reach_before, (w, reach_before, reach_after)
+
+
+def test_split_selects_30_plus_20_and_the_new_root_reaches_the_area(story):
+    for w in SEEDS:
+        plan, area = story["plans"][w], story["areas"][w]
+        assert len(plan.members) == 20 and 0 not in plan.members
+        (old_pos, _), (new_pos, _) = story["split"][w]
+        assert len(old_pos) == 30 and len(new_pos) == 20
+        assert np.linalg.norm(story["new_roots"][w] - np.array(area)) < 1e-6
+
+
+def test_split_gives_two_connected_networks_out_of_radio_range(story, paper):
+    conn = story["split_connected"]
+    assert conn[-100:].all()  # both networks connected over the last 100 s of the phase
+    r_comm = paper.uav.comm_range_m
+    for w in SEEDS:
+        (old_pos, _old_c), (new_pos, _new_c) = story["split"][w]
+        gap = cKDTree(old_pos).query(new_pos)[0].min()
+        assert gap > r_comm, (w, gap)  # no radio link between the two networks
+
+
+def test_members_sit_on_their_own_side_after_the_split(story):
+    for w in SEEDS:
+        (_, old_c), (_, new_c) = story["split"][w]
+        old_root_c, new_root_c = story["relocated"][w][0], story["new_roots"][w]
+        assert (
+            np.linalg.norm(old_c - old_root_c, axis=1) < np.linalg.norm(old_c - new_root_c, axis=1)
+        ).all()
+        assert (
+            np.linalg.norm(new_c - new_root_c, axis=1) < np.linalg.norm(new_c - old_root_c, axis=1)
+        ).all()
+
+
+def test_merge_makes_one_connected_network_again(story):
+    sim = story["sim"]
+    conn = story["merge_connected"]
+    for w in SEEDS:
+        rows = sim.swarm.rows_of(w)
+        assert (sim.swarm.channel[rows] == 0).all()
+        assert sim.swarm.is_root[rows].sum() == 1 and sim.swarm.is_root[rows][0]
+        first = int(np.argmax(conn[:, w]))
+        assert conn[:, w].any() and first <= 300, (w, first)
+        assert conn[first:, w].all()  # and it stays connected
+    ptr, idx = neighbour_csr(
+        sim.swarm.pos,
+        sim.swarm.key(),
+        sim.swarm.alive,
+        sim.swarm.ids,
+        story["cfg"].uav.comm_range_m,
+        len(sim.swarm.ids),
+    )
+    assert len(set(component_labels(ptr, idx).tolist())) == len(SEEDS)
+
+
+def test_refused_splits_and_relocations_change_nothing(paper):
+    sim = Simulation(paper, "vf", [0])
+    sim.run(100)
+    swarm = sim.swarm
+    before = copy.deepcopy(swarm)
+    attempts = [
+        (lambda: swarm.split(0, 0, (700.0, 700.0), 0, 200.0), "at least 1"),
+        (lambda: swarm.split(0, 0, (700.0, 700.0), 49, 200.0), "fewer than 1"),
+        (lambda: swarm.split(0, 7, (700.0, 700.0), 5, 200.0), "no live members"),
+        (lambda: swarm.split(0, 0, (1490.0, 700.0), 5, 200.0), "outside the geofence"),
+        (lambda: swarm.relocate(0, 0, (-10.0, 700.0)), "outside the geofence"),
+        (lambda: swarm.merge(0, 0, 0), "into itself"),
+    ]
+    for attempt, reason in attempts:
+        with pytest.raises(Refused, match=reason):
+            attempt()
+        for field in ("pos", "centre", "channel", "is_root", "alive", "target"):
+            assert np.array_equal(getattr(swarm, field), getattr(before, field), equal_nan=True)
+
+
+def test_same_seed_same_numbers_alone_or_in_a_batch(paper):
+    for algorithm in ("vf", "virfid", "rw", "rw-correlated"):
+        alone = Simulation(paper, algorithm, [3])
+        alone.run(120)
+        batch = Simulation(paper, algorithm, [1, 3, 5])
+        batch.run(120)
+        again = Simulation(paper, algorithm, [3])
+        again.run(120)
+        assert np.array_equal(alone.tracks[: alone.k + 1, 0], batch.tracks[: batch.k + 1, 1])
+        assert np.array_equal(alone.tracks, again.tracks, equal_nan=True)
+        assert not np.array_equal(batch.tracks[:, 0], batch.tracks[:, 2])

@@ -1,0 +1,118 @@
+"""The swarmctl command: results on stdout, one-line errors with exit code 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from click.testing import CliRunner
+
+from swarmctl.cli import cli
+
+from ..conftest import PAPER_YAML, REPO
+
+SHORT = ["--config", str(PAPER_YAML), "--set", "sim.duration_s=200"]
+
+
+def run(*args):
+    return CliRunner().invoke(cli, list(args), catch_exceptions=False)
+
+
+def test_simulate_json_is_exactly_one_object_on_stdout():
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "swarmctl.cli",
+            "simulate",
+            *SHORT,
+            "--seeds",
+            "3",
+            "--algorithm",
+            "virfid",
+            "--events",
+            "mobile",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+        check=True,
+    )
+    out = json.loads(proc.stdout)
+    assert set(out) == {
+        "algorithm",
+        "events",
+        "seeds",
+        "edr_mean",
+        "edr_ci95",
+        "edr",
+        "connected_fraction",
+        "wall_s",
+    }
+    assert out["algorithm"] == "virfid" and out["events"] == "mobile"
+    assert out["seeds"] == [0, 1, 2] and len(out["edr"]) == 3
+    assert out["edr_mean"] == pytest.approx(sum(out["edr"]) / 3)
+    assert 0 <= out["connected_fraction"] <= 1 and out["wall_s"] > 0
+
+
+def test_simulate_text_and_plot(tmp_path):
+    png = tmp_path / "deep" / "run.png"
+    result = run("simulate", *SHORT, "--seeds", "2", "--plot", str(png))
+    assert result.exit_code == 0
+    assert "EDR" in result.output and "95% CI" in result.output
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--set", "uav.count=-1"], "uav.count: expected `int` >= 1"),
+        (["--set", "vf.rho_m=250"], "vf.rho_m: must be below"),
+        (["--set", "nonsense"], "expected key=value"),
+        (["--config", "/nonexistent.yaml"], "cannot read config"),
+        (["--plot", "out.jpg"], "expected a .png"),
+        (["--seeds", "0"], "0 is not in the range"),
+        (["--algorithm", "teleport"], "Invalid value for '--algorithm'"),
+    ],
+)
+def test_user_errors_are_one_line_with_exit_code_2(args, needle):
+    base = [] if "--config" in args else ["--config", str(PAPER_YAML)]
+    result = CliRunner().invoke(cli, ["simulate", *base, *args])
+    assert result.exit_code == 2
+    assert needle in result.output
+    assert "Traceback" not in result.output
+
+
+def test_experiment_writes_csv_and_png(tmp_path, monkeypatch):
+    from swarmctl.sim import experiment
+    from swarmctl.sim.experiment import Sweep
+
+    monkeypatch.setattr(
+        experiment,
+        "SWEEPS",
+        (
+            Sweep("uav_count", "uav.count", "n", (10,)),
+            Sweep("speed", "uav.speed_m_s", "v", (15,)),
+            Sweep("event_duration", "events.dt_max_s", "d", (30,)),
+        ),
+    )
+    result = run(
+        "experiment",
+        *SHORT,
+        "--figure",
+        "13",
+        "--seeds",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--workers",
+        "1",
+    )
+    assert result.exit_code == 0, result.output
+    lines = (tmp_path / "fig13.csv").read_text().splitlines()
+    assert lines[0] == "figure,sweep,x,algorithm,edr_mean,edr_ci95,seeds" and len(lines) == 13
+    assert (tmp_path / "fig13.png").read_bytes()[:4] == b"\x89PNG"
