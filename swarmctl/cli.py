@@ -123,9 +123,11 @@ def simulate(
             )
         )
         return
+    n = len(r.seeds)
+    spread = f" +/- {r.edr_ci95:.3f} (95% CI)" if n > 1 else " (one seed: no interval)"
     click.echo(
-        f"{r.algorithm}, {r.events} events, {len(r.seeds)} seeds "
-        f"({r.seeds[0]}..{r.seeds[-1]}): EDR {r.edr_mean:.3f} +/- {r.edr_ci95:.3f} (95% CI); "
+        f"{r.algorithm}, {r.events} events, {n} seed{'s' if n > 1 else ''} "
+        f"({r.seeds[0]}..{r.seeds[-1]}): EDR {r.edr_mean:.3f}{spread}; "
         f"networks connected in {100 * connected:.1f}% of periods; {r.wall_s:.2f} s"
     )
     if plot is not None:

@@ -2,8 +2,9 @@
 
 Neighbours (SPEC section 3) are alive nodes of the same key (virtual-force channel; the
 simulator folds its independent worlds into the key as well) within R_comm of each other,
-on actual drone positions. The search is a cell list (cells of R_comm, sorted codes,
-binary search), O(n log n) per step whatever the fleet size.
+on actual drone positions. The search is a cell list: rows sorted by (key, cell) code
+once (numpy's sort), then swept with three monotone cursors, one per cell column, so
+the cost is one sort plus O(n + candidate pairs) whatever the fleet size.
 """
 
 from __future__ import annotations

@@ -116,3 +116,22 @@ def test_absent_drones_detect_nothing_and_edr_counts_events():
     ) == pytest.approx(2 / 3)
     with pytest.raises(ValueError, match="tracks"):
         detect_events(times, np.zeros((2, 1, 2)), ev, 10.0)
+
+
+class ScriptedRng:
+    """A generator stand-in that hands out chosen xi values, to check eqs. 13-15 by hand."""
+
+    def __init__(self, *draws):
+        self.draws = [np.asarray(d, dtype=float) for d in draws]
+
+    def random(self, size):
+        return self.draws.pop(0).reshape(size)
+
+
+def test_eqs_13_to_15_by_hand():
+    xi_start, xi_period, xi_place = [0.25, 0.9], [0.0, 1.0], [[0.1, 0.8], [0.5, 0.5]]
+    ev = generate_events(ScriptedRng(xi_start, xi_period, xi_place), EventModel.STATIC, 2,
+                         1000.0, BOX, 5.0, 30.0, 1.0)
+    np.testing.assert_allclose(ev.start, [250.0, 900.0])  # T_sim * xi
+    np.testing.assert_allclose(ev.period, [30.0, 5.0 + math.exp(-1.0) * 25.0])
+    np.testing.assert_allclose(ev.origin, [[150.0, 1200.0], [750.0, 750.0]])

@@ -14,6 +14,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from swarmctl.core.network import Refused, component_labels, neighbour_csr
+from swarmctl.sim.mission import MissionPlan, run_mission
 from swarmctl.sim.runner import Simulation
 
 SEEDS = range(6)
@@ -36,56 +37,15 @@ def test_fig8_deployment_forms_a_connected_lattice_at_rho(paper):
         assert nn.min() > 2 * r_circle, (w, nn.min())
 
 
-def channel_positions(sim, w, channel):
-    rows = sim.swarm.rows_of(w)
-    mask = sim.swarm.channel[rows] == channel
-    return sim.swarm.pos[rows][mask], sim.swarm.centre[rows][mask]
-
-
 @pytest.fixture(scope="module")
 def story(paper):
     """Form 300 s, relocate 500 m east, split 20 toward a second site, merge back."""
-    cfg = paper.with_overrides(
-        {"field.x_size_m": 5000, "field.y_size_m": 4000, "sim.duration_s": 2300}
-    )
-    sim = Simulation(cfg, "vf", SEEDS)
-    swarm = sim.swarm
-    r_comm = cfg.uav.comm_range_m
-    log: dict[str, object] = {"cfg": cfg}
-    sim.run(300)
-    log["formed"] = [swarm.centre[swarm.rows_of(w)].copy() for w in SEEDS]
-    for w in SEEDS:
-        root = swarm.centre[swarm.rows_of(w)][0]
-        swarm.relocate(w, 0, (root[0] + 500.0, root[1]))
-    k0 = sim.k
-    sim.run(300 + 500 / cfg.vf.relocate_speed_m_s + 200)
-    log["relocation_connected"] = sim.connected[k0 : sim.k].copy()
-    log["relocated"] = [swarm.centre[swarm.rows_of(w)].copy() for w in SEEDS]
-    plans, areas = [], []
-    for w in SEEDS:
-        centres = swarm.centre[swarm.rows_of(w)]
-        areas.append((float(centres[:, 0].max() + 600.0), float(centres[0, 1])))
-        plans.append(swarm.split(w, 0, areas[-1], 20, r_comm))
-    log["plans"], log["areas"] = plans, areas
-    k1 = sim.k
-    sim.run(sim.t + 900)
-    log["split_connected"] = sim.connected[k1 : sim.k].copy()
-    log["split"] = {
-        w: (channel_positions(sim, w, 0), channel_positions(sim, w, plans[w].new_root))
-        for w in SEEDS
-    }
-    log["new_roots"] = [swarm.centre[swarm.rows_of(w)][plans[w].new_root].copy() for w in SEEDS]
-    for w in SEEDS:
-        swarm.merge(w, plans[w].new_root, 0)
-    k2 = sim.k
-    sim.run()
-    log["merge_connected"] = sim.connected[k2 : sim.k].copy()
-    log["sim"] = sim
-    return log
+    cfg = paper.with_overrides({"field.x_size_m": 5000, "field.y_size_m": 4000})
+    return run_mission(cfg, SEEDS, MissionPlan())
 
 
 def test_relocation_keeps_the_network_connected_every_period(story):
-    assert story["relocation_connected"].all()
+    assert story.relocation_connected.all()
 
 
 def test_relocated_members_gather_around_the_new_root_centre(story):
@@ -94,7 +54,7 @@ def test_relocated_members_gather_around_the_new_root_centre(story):
     # before plus 25 m (follow_root carries the lattice, cohesion keeps re-centring it),
     # and no member ends farther from the root than 110% of the farthest one before.
     for w in SEEDS:
-        before, after = story["formed"][w], story["relocated"][w]
+        before, after = story.formed[w], story.relocated[w]
         assert np.allclose(after[0] - before[0], [500.0, 0.0])
         offset_before = np.linalg.norm(before[1:].mean(axis=0) - before[0])
         offset_after = np.linalg.norm(after[1:].mean(axis=0) - after[0])
@@ -106,38 +66,25 @@ def test_relocated_members_gather_around_the_new_root_centre(story):
 
 def test_split_selects_30_plus_20_and_the_new_root_reaches_the_area(story):
     for w in SEEDS:
-        plan, area = story["plans"][w], story["areas"][w]
+        plan, channel = story.plans[w], story.split_channels[w]
         assert len(plan.members) == 20 and 0 not in plan.members
-        (old_pos, _), (new_pos, _) = story["split"][w]
-        assert len(old_pos) == 30 and len(new_pos) == 20
-        assert np.linalg.norm(story["new_roots"][w] - np.array(area)) < 1e-6
+        assert (channel == plan.new_root).sum() == 20 and (channel == 0).sum() == 30
+        new_root_centre = story.split_centres[w][plan.new_root]
+        assert np.linalg.norm(new_root_centre - np.array(story.areas[w])) < 1e-6
 
 
 def test_split_gives_two_connected_networks_out_of_radio_range(story, paper):
-    conn = story["split_connected"]
-    assert conn[-100:].all()  # both networks connected over the last 100 s of the phase
-    r_comm = paper.uav.comm_range_m
+    assert story.split_connected[-100:].all()  # both connected over the last 100 s
     for w in SEEDS:
-        (old_pos, _old_c), (new_pos, _new_c) = story["split"][w]
-        gap = cKDTree(old_pos).query(new_pos)[0].min()
-        assert gap > r_comm, (w, gap)  # no radio link between the two networks
+        assert story.split_gap(w) > paper.uav.comm_range_m, w  # no radio link between them
 
 
 def test_members_sit_on_their_own_side_after_the_split(story):
-    for w in SEEDS:
-        (_, old_c), (_, new_c) = story["split"][w]
-        old_root_c, new_root_c = story["relocated"][w][0], story["new_roots"][w]
-        assert (
-            np.linalg.norm(old_c - old_root_c, axis=1) < np.linalg.norm(old_c - new_root_c, axis=1)
-        ).all()
-        assert (
-            np.linalg.norm(new_c - new_root_c, axis=1) < np.linalg.norm(new_c - old_root_c, axis=1)
-        ).all()
+    assert [story.wrong_side(w) for w in SEEDS] == [0] * len(SEEDS)
 
 
-def test_merge_makes_one_connected_network_again(story):
-    sim = story["sim"]
-    conn = story["merge_connected"]
+def test_merge_makes_one_connected_network_again(story, paper):
+    sim, conn = story.sim, story.merge_connected
     for w in SEEDS:
         rows = sim.swarm.rows_of(w)
         assert (sim.swarm.channel[rows] == 0).all()
@@ -145,14 +92,8 @@ def test_merge_makes_one_connected_network_again(story):
         first = int(np.argmax(conn[:, w]))
         assert conn[:, w].any() and first <= 300, (w, first)
         assert conn[first:, w].all()  # and it stays connected
-    ptr, idx = neighbour_csr(
-        sim.swarm.pos,
-        sim.swarm.key(),
-        sim.swarm.alive,
-        sim.swarm.ids,
-        story["cfg"].uav.comm_range_m,
-        len(sim.swarm.ids),
-    )
+    s = sim.swarm
+    ptr, idx = neighbour_csr(s.pos, s.key(), s.alive, s.ids, paper.uav.comm_range_m, len(s.ids))
     assert len(set(component_labels(ptr, idx).tolist())) == len(SEEDS)
 
 

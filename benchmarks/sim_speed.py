@@ -1,0 +1,148 @@
+"""Simulator speed: one paper run, a 20-seed batch, the full experiment, step cost vs N.
+
+    python benchmarks/sim_speed.py [--skip-experiment]
+
+Prints markdown tables (BENCHMARKS.md holds the latest copy). All timings are wall
+clock after the numba kernels are compiled (a first, untimed call warms them up).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from swarmctl.config import load_config
+from swarmctl.core.events import EventModel
+from swarmctl.sim.runner import Simulation, simulate
+
+REPO = Path(__file__).resolve().parents[1]
+PAPER = load_config(REPO / "configs" / "paper.yaml")
+
+
+def machine() -> str:
+    model = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import os
+
+    return (
+        f"{model}, {os.cpu_count()} cores; Python {platform.python_version()}, "
+        f"numpy {np.__version__}, numba {numba.__version__} "
+        f"({numba.config.NUMBA_NUM_THREADS} threads)"
+    )
+
+
+def timed(fn, repeat: int) -> float:
+    fn()  # warm-up: JIT compile, caches
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def paper_runs() -> None:
+    one = timed(lambda: simulate(PAPER, "vf", EventModel.STATIC, [0]), 5)
+    batch = timed(lambda: simulate(PAPER, "vf", EventModel.STATIC, list(range(20))), 3)
+    print("| paper run (50 UAVs, 1000 s, VF, static events) | wall |")
+    print("|---|---|")
+    print(f"| 1 seed alone | {one:.3f} s |")
+    print(f"| 20 seeds as one batch | {batch:.3f} s total, {batch / 20:.4f} s per seed |")
+    print()
+
+
+def experiment() -> None:
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "swarmctl.cli",
+                "experiment",
+                "--figure",
+                "all",
+                "--seeds",
+                "20",
+                "--out",
+                out,
+                "--config",
+                str(REPO / "configs" / "paper.yaml"),
+            ],
+            check=True,
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        wall = time.perf_counter() - t
+    print(
+        f"`swarmctl experiment --figure all --seeds 20` (252 points x 20 seeds, default "
+        f"workers): **{wall:.1f} s** wall, process start and compile included."
+    )
+    print()
+
+
+def step_cost() -> None:
+    print(
+        "| N | field (m) | VF step (neighbours + forces + motion) | agent-steps/s | "
+        "ns per agent-step | full simulator step (+ connectivity, tracks) |"
+    )
+    print("|---|---|---|---|---|---|")
+    for n in (50, 1_000, 10_000, 100_000):
+        side = float(1500 * np.sqrt(n / 50))  # the paper's density: 50 UAVs per 1500 m square
+        steps = 200 if n <= 1_000 else (50 if n <= 10_000 else 10)
+        cfg = PAPER.with_overrides(
+            {
+                "uav.count": n,
+                "field.x_size_m": side,
+                "field.y_size_m": side,
+                "uav.deploy_square_m": side,
+                "sim.duration_s": 40 + 2 * steps + 1,
+            }
+        )
+        sim = Simulation(cfg, "vf", [0])
+        sim.run(40)  # past the first transient, kernels compiled
+        t = time.perf_counter()
+        for _ in range(steps):
+            sim.stepper.step(sim.swarm, sim.t)
+        algo = (time.perf_counter() - t) / steps
+        t = time.perf_counter()
+        sim.run(sim.t + steps)
+        full = (time.perf_counter() - t) / steps
+        print(
+            f"| {n:,} | {side:,.0f} | {algo * 1e3:.3f} ms | {n / algo / 1e6:.2f} M | "
+            f"{algo / n * 1e9:.0f} | {full * 1e3:.3f} ms ({n / full / 1e6:.2f} M/s) |",
+            flush=True,
+        )
+    print()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--skip-experiment", action="store_true")
+    args = ap.parse_args()
+    print(f"Machine: {machine()}")
+    print()
+    paper_runs()
+    if not args.skip_experiment:
+        experiment()
+    step_cost()
+
+
+if __name__ == "__main__":
+    main()
