@@ -65,9 +65,23 @@ def cpu_seconds(pid: int) -> float:
 
 def start_mock(count: int) -> tuple[subprocess.Popen[str], list[int]]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sitl_mock", "--count", str(count), "--personality", "px4",
-         "--origin", ORIGIN, "--base-port", "0", "--stats"],
-        stdout=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "sitl_mock",
+            "--count",
+            str(count),
+            "--personality",
+            "px4",
+            "--origin",
+            ORIGIN,
+            "--base-port",
+            "0",
+            "--stats",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout is not None
     ports = []
     for line in proc.stdout:
@@ -80,11 +94,15 @@ def start_mock(count: int) -> tuple[subprocess.Popen[str], list[int]]:
 def run_fleet(count: int, duration_s: float, setpoint_hz: float, warmup_s: float = 3.0) -> Run:
     proc, ports = start_mock(count)
     gcs = M.MAVLink(None, srcSystem=255, srcComponent=190)
-    heartbeat = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0,
-                                            3).pack(gcs)
-    setpoints = [M.MAVLink_set_position_target_local_ned_message(
-        0, i + 1, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0,
-        0).pack(gcs) for i in range(count)]
+    heartbeat = M.MAVLink_heartbeat_message(
+        M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+    ).pack(gcs)
+    setpoints = [
+        M.MAVLink_set_position_target_local_ned_message(
+            0, i + 1, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0
+        ).pack(gcs)
+        for i in range(count)
+    ]
     sel = selectors.DefaultSelector()
     socks = []
     for i, port in enumerate(ports):
@@ -137,11 +155,23 @@ def run_fleet(count: int, duration_s: float, setpoint_hz: float, warmup_s: float
     stats = json.loads(out.strip().splitlines()[-1])
     window = t1 - t0
     elapsed = t1 - start
-    rates = [(n - 1) / (b - a) if n > 1 and b > a else 0.0
-             for n, a, b in zip(heartbeats, first_hb, last_hb, strict=True)]
-    return Run(count, setpoint_hz, window, (cpu1 - cpu0) / window, min(rates),
-               received / window, stats["ticks"], stats["late_ticks"], stats["lag_p99_s"],
-               stats["max_lag_s"], stats["busy_s"] / elapsed)
+    rates = [
+        (n - 1) / (b - a) if n > 1 and b > a else 0.0
+        for n, a, b in zip(heartbeats, first_hb, last_hb, strict=True)
+    ]
+    return Run(
+        count,
+        setpoint_hz,
+        window,
+        (cpu1 - cpu0) / window,
+        min(rates),
+        received / window,
+        stats["ticks"],
+        stats["late_ticks"],
+        stats["lag_p99_s"],
+        stats["max_lag_s"],
+        stats["busy_s"] / elapsed,
+    )
 
 
 def idle_loop_lag(seconds: float = 8.0) -> tuple[float, float]:
@@ -165,20 +195,25 @@ def machine() -> str:
     model = platform.processor() or "unknown CPU"
     try:
         out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        model = next(line.split(":", 1)[1].strip() for line in out.splitlines()
-                     if line.startswith("Model name"))
+        model = next(
+            line.split(":", 1)[1].strip()
+            for line in out.splitlines()
+            if line.startswith("Model name")
+        )
     except (OSError, subprocess.CalledProcessError, StopIteration):
         pass
     return f"{model}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}"
 
 
 def describe(r: Run) -> str:
-    return (f"{r.count:4d} vehicles, setpoints {r.setpoint_hz:4.1f} Hz/vehicle: "
-            f"mock CPU {100 * r.cpu_share:5.1f}% of one core, tick busy "
-            f"{100 * r.busy_share:5.1f}%, late ticks {r.late_ticks}/{r.ticks}, lag p99 "
-            f"{1000 * r.lag_p99_s:5.1f} ms max {1000 * r.max_lag_s:5.1f} ms, "
-            f"min heartbeat {r.min_heartbeat_hz:4.2f} Hz, "
-            f"client rx {r.rx_per_s:7.0f} msg/s -> {'REAL TIME' if r.real_time else 'behind'}")
+    return (
+        f"{r.count:4d} vehicles, setpoints {r.setpoint_hz:4.1f} Hz/vehicle: "
+        f"mock CPU {100 * r.cpu_share:5.1f}% of one core, tick busy "
+        f"{100 * r.busy_share:5.1f}%, late ticks {r.late_ticks}/{r.ticks}, lag p99 "
+        f"{1000 * r.lag_p99_s:5.1f} ms max {1000 * r.max_lag_s:5.1f} ms, "
+        f"min heartbeat {r.min_heartbeat_hz:4.2f} Hz, "
+        f"client rx {r.rx_per_s:7.0f} msg/s -> {'REAL TIME' if r.real_time else 'behind'}"
+    )
 
 
 def main() -> None:
@@ -203,9 +238,11 @@ def main() -> None:
         print("  " + describe(r))
         if r.real_time:
             best = max(best, size)
-    print(f"RESULT cpu_share_100={100 * base.cpu_share:.1f}% "
-          f"cpu_share_100_with_setpoints={100 * busy.cpu_share:.1f}% "
-          f"largest_real_time_fleet={best}")
+    print(
+        f"RESULT cpu_share_100={100 * base.cpu_share:.1f}% "
+        f"cpu_share_100_with_setpoints={100 * busy.cpu_share:.1f}% "
+        f"largest_real_time_fleet={best}"
+    )
 
 
 if __name__ == "__main__":

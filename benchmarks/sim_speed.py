@@ -22,6 +22,7 @@ import numpy as np
 
 from swarmctl.config import load_config
 from swarmctl.core.events import EventModel
+from swarmctl.sim.experiment import FIGURES, plan
 from swarmctl.sim.runner import Simulation, simulate
 
 REPO = Path(__file__).resolve().parents[1]
@@ -41,8 +42,7 @@ def machine() -> str:
 
     return (
         f"{model}, {os.cpu_count()} cores; Python {platform.python_version()}, "
-        f"numpy {np.__version__}, numba {numba.__version__} "
-        f"({numba.config.NUMBA_NUM_THREADS} threads)"
+        f"numpy {np.__version__}, numba {numba.__version__} (kernels are single-threaded)"
     )
 
 
@@ -90,8 +90,9 @@ def experiment() -> None:
             stderr=subprocess.DEVNULL,
         )
         wall = time.perf_counter() - t
+    points = len(plan(sorted(FIGURES)))
     print(
-        f"`swarmctl experiment --figure all --seeds 20` (252 points x 20 seeds, default "
+        f"`swarmctl experiment --figure all --seeds 20` ({points} points x 20 seeds, default "
         f"workers): **{wall:.1f} s** wall, process start and compile included."
     )
     print()
@@ -118,9 +119,11 @@ def step_cost() -> None:
         sim = Simulation(cfg, "vf", [0])
         sim.run(40)  # past the first transient, kernels compiled
         t = time.perf_counter()
-        for _ in range(steps):
-            sim.stepper.step(sim.swarm, sim.t)
+        for k in range(steps):  # the algorithm alone, on its own clock
+            sim.stepper.step(sim.swarm, sim.t + k * sim.dt)
         algo = (time.perf_counter() - t) / steps
+        sim = Simulation(cfg, "vf", [0])
+        sim.run(40)
         t = time.perf_counter()
         sim.run(sim.t + steps)
         full = (time.perf_counter() - t) / steps

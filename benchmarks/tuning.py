@@ -76,12 +76,14 @@ def main() -> None:
         log = run_mission(
             cfg.with_overrides({"field.x_size_m": 5000, "field.y_size_m": 4000}), MISSION_SEEDS
         )
-        before = [np.linalg.norm(c[1:].mean(axis=0) - c[0]) for c in log.formed]
-        offsets = [np.linalg.norm(c[1:].mean(axis=0) - c[0]) for c in log.relocated]
+        before = [log.root_offset(c) for c in log.formed]
+        offsets = [log.root_offset(c) for c in log.relocated]
         gaps = [log.split_gap(w) for w in MISSION_SEEDS]
         wrong = sum(log.wrong_side(w) for w in MISSION_SEEDS)
-        merge = log.merge_connected
-        first = [int(np.argmax(merge[:, w])) if merge[:, w].any() else None for w in MISSION_SEEDS]
+        merge, dt = log.merge_connected, cfg.sim.dt_s
+        first = [
+            float(np.argmax(merge[:, w]) * dt) if merge[:, w].any() else None for w in MISSION_SEEDS
+        ]
         edr = simulate(cfg, "vf", EventModel.STATIC, range(20)).result
         print(
             f"| {name} | {median:.0f} / {minimum:.0f} | {jitter:.2f} | "

@@ -26,7 +26,7 @@ vf:
   # (tests/unit/sim/test_scenarios.py) and the sweep recorded in docs/tuning.md.
   eta_a: 0.1                 # attraction per metre beyond rho; acts only in the 10 m band up to R_comm
   eta_r: 0.5                 # repulsion per metre inside rho: stiff, so cohesion compresses the lattice
-                             # by only ~4% (median spacing 183 m); `damped` keeps it from chattering
+                             # by only ~3% (median spacing 184 m); `damped` keeps it from chattering
   eta_s: 3.0                 # bound of one cohesion term: strong enough that leaves picked by a split
                              # gather around their new root (> 1 m/s) instead of jamming in a chain
   eta_c: 1.0                 # circle force eta_c * S_uav = 15 saturates eq. (9): circling uses its

@@ -13,10 +13,12 @@ from pathlib import Path
 import click
 
 from swarmctl.config import Config, ConfigError, load_config, parse_overrides
+from swarmctl.core.events import EventModel
+from swarmctl.sim.algorithms import ALGORITHMS
 
 DEFAULT_CONFIG = Path("configs/paper.yaml")
-ALGORITHM_NAMES = ("vf", "virfid", "rw", "rw-correlated")
-EVENT_MODELS = ("static", "mobile", "regional")
+ALGORITHM_NAMES = tuple(ALGORITHMS)
+EVENT_MODELS = tuple(m.value for m in EventModel)
 
 
 class UserError(click.ClickException):
@@ -32,11 +34,11 @@ def _load(config_path: Path, overrides: tuple[str, ...]) -> Config:
         raise UserError(str(err)) from None
 
 
-def _prepare_output(path: Path) -> Path:
+def _prepare_output(path: Path, option: str) -> Path:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise UserError(f"{path}: cannot create its folder ({err.strerror})") from None
+        raise UserError(f"{option} {path}: cannot create its folder ({err.strerror})") from None
     return path
 
 
@@ -93,19 +95,28 @@ def simulate(
     plot: Path | None,
 ) -> None:
     """Run the paper's scenario in the batch simulator and report the EDR."""
-    from swarmctl.core.events import EventModel
+    from swarmctl.sim.runner import TooLarge, check_size
     from swarmctl.sim.runner import simulate as run
 
     config = _load(config_path, overrides)
-    if plot is not None and plot.suffix.lower() != ".png":
-        raise UserError(f"--plot {plot}: expected a .png file name")
+    if plot is not None:
+        if plot.suffix.lower() != ".png":
+            raise UserError(f"--plot {plot}: expected a .png file name")
+        _prepare_output(plot, "--plot")  # fail before a long run, not after it
     seed_list = [config.seed + k for k in range(seeds)]
+    try:
+        check_size(config, seeds)
+    except TooLarge as err:
+        raise UserError(str(err)) from None
     outcome = run(config, algorithm, EventModel(events_model), seed_list)
     r = outcome.result
     if plot is not None:
         from swarmctl.sim.plot import plot_run
 
-        plot_run(outcome, _prepare_output(plot))
+        try:
+            plot_run(outcome, plot)
+        except OSError as err:
+            raise UserError(f"--plot {plot}: cannot write it ({err.strerror or err})") from None
     connected = sum(r.connected_fraction) / len(r.connected_fraction)
     if as_json:
         click.echo(
@@ -171,6 +182,7 @@ def experiment(
 
     from swarmctl.sim.experiment import FIGURES, default_workers, plan, run_experiment, write_csv
     from swarmctl.sim.plot import plot_figure
+    from swarmctl.sim.runner import TooLarge, check_size
 
     config = _load(config_path, overrides)
     figures = sorted(FIGURES) if figure == "all" else [int(figure)]
@@ -179,14 +191,26 @@ def experiment(
     except OSError as err:
         raise UserError(f"--out {out_dir}: cannot create it ({err.strerror})") from None
     seed_list = [config.seed + k for k in range(seeds)]
+    for job in plan(figures):  # every sweep point must be a valid config before any runs
+        try:
+            check_size(config.with_overrides({job.key: job.x}), seeds)
+        except ConfigError as err:
+            raise UserError(
+                f"figure {job.figure}, {job.key} = {job.x:g}: {str(err).split(': ', 1)[1]}"
+            ) from None
+        except TooLarge as err:
+            raise UserError(f"figure {job.figure}, {job.key} = {job.x:g}: {err}") from None
     with tqdm(total=len(plan(figures)), desc="sweep points", unit="pt", file=sys.stderr) as bar:
         points = run_experiment(
             config, figures, seed_list, workers or default_workers(), lambda _p: bar.update()
         )
     for fig in figures:
         mine = [p for p in points if p.job.figure == fig]
-        write_csv(mine, out_dir / f"fig{fig}.csv")
-        plot_figure(mine, fig, out_dir / f"fig{fig}.png")
+        try:
+            write_csv(mine, out_dir / f"fig{fig}.csv")
+            plot_figure(mine, fig, out_dir / f"fig{fig}.png")
+        except OSError as err:
+            raise UserError(f"--out {out_dir}: cannot write ({err.strerror or err})") from None
         click.echo(f"figure {fig}: {out_dir / f'fig{fig}.csv'}, {out_dir / f'fig{fig}.png'}")
 
 

@@ -8,6 +8,7 @@ place where they live, each with the reason for its value.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 from pathlib import Path
@@ -30,7 +31,11 @@ class ConfigError(Exception):
 
 
 class _Section(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
-    pass
+    def __post_init__(self) -> None:
+        for f in msgspec.structs.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{f.encode_name}: must be a finite number, got {value}")
 
 
 class FieldSection(_Section):
@@ -76,6 +81,7 @@ class RegionalSection(_Section):
     c_fraction: Annotated[float, Meta(gt=0, lt=1)]
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         total = self.alpha + self.beta + self.gamma
         if not math.isclose(total, 1.0, abs_tol=1e-9):
             raise ValueError(f"alpha: alpha + beta + gamma must be 1, got {total:g}")
@@ -92,6 +98,7 @@ class EventsSection(_Section):
     regional: RegionalSection
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.dt_min_s > self.dt_max_s:
             raise ValueError("dt_min_s: must not exceed dt_max_s")
 
@@ -122,8 +129,23 @@ class Config(_Section):
     baselines: BaselinesSection
 
     def __post_init__(self) -> None:
-        u, vf = self.uav, self.vf
+        super().__post_init__()
+        u, vf, sim = self.uav, self.vf, self.sim
+        cells = max(self.field.x_size_m, self.field.y_size_m) / u.comm_range_m
         checks = [
+            (sim.dt_s > sim.duration_s, "sim.dt_s", "must not exceed sim.duration_s"),
+            (
+                sim.dt_s > self.events.dt_min_s,
+                "sim.dt_s",
+                f"must not exceed events.dt_min_s ({self.events.dt_min_s:g}): every event "
+                "must be sampled at least once",
+            ),
+            (
+                cells >= 2**19,
+                "field.x_size_m",
+                "the field spans too many neighbour-search cells of uav.comm_range_m "
+                f"({cells:.3g}, at most {2**19})",
+            ),
             (
                 vf.circle_radius_m > u.sensing_range_m,
                 "vf.circle_radius_m",
@@ -259,10 +281,29 @@ def parse_overrides(items: tuple[str, ...] | list[str]) -> dict[str, Any]:
         if not sep or not key.strip():
             raise ConfigError(f"--set {item!r}: expected key=value")
         try:
-            out[key.strip()] = yaml.safe_load(text) if text.strip() else ""
+            value = yaml.safe_load(text) if text.strip() else ""
         except yaml.YAMLError:
             raise ConfigError(f"--set {key}: value {text!r} is not valid YAML") from None
+        if isinstance(value, str):  # YAML 1.1 reads 1e3 as a string; a number is meant
+            with contextlib.suppress(ValueError):
+                value = float(value)
+        out[key.strip()] = value
     return out
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """A safe loader that refuses a key given twice (plain YAML keeps the last silently)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r}", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
@@ -272,12 +313,17 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
         text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise ConfigError(f"{path}: cannot read config ({err.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not UTF-8 text") from None
     try:
-        raw = yaml.safe_load(text)
+        raw = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader: no arbitrary objects
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark else ""
-        raise ConfigError(f"{path}: invalid YAML{where}") from None
+        problem = getattr(err, "problem", None)
+        raise ConfigError(
+            f"{path}: invalid YAML{where}{f': {problem}' if problem else ''}"
+        ) from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: top level must be a mapping of sections")
     for key, value in (overrides or {}).items():

@@ -5,8 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from swarmctl.config import Config, load_config
+
+# The first call of a numba kernel compiles it (seconds on a cold cache): never a deadline.
+settings.register_profile("swarmctl", deadline=None)
+settings.load_profile("swarmctl")
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_YAML = REPO / "configs" / "paper.yaml"

@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 from swarmctl.core.forces import formation_pair, unit
-from swarmctl.core.motion import clip_to_box
+from swarmctl.core.motion import clip_to_box, force_step_length
 from swarmctl.core.params import FieldBox
 
 
@@ -60,7 +60,7 @@ def virfid_forces(
 ) -> np.ndarray:
     """VirFID's formation force, eq. (1): eq. (4)'s law on drone positions, no circle.
 
-    Returns (force, stiffness) like ``forces.local_forces``.
+    Returns (force, stiffness), the stiffness as in ``forces.local_forces``.
     """
     n_rows = ptr.size - 1
     out = np.zeros((n_rows, 2))
@@ -84,9 +84,7 @@ def _force_to_step(
     out = np.empty_like(force)
     for i in range(force.shape[0]):
         ux, uy, f = unit(force[i, 0], force[i, 1])
-        d = max_step * math.exp(-1.0 / f) if f > 0.0 else 0.0
-        if damped and stiffness[i] > 0.0:
-            d = min(d, f / stiffness[i])
+        d = force_step_length(f, max_step, stiffness[i], damped)
         out[i, 0] = ux * d
         out[i, 1] = uy * d
     return out

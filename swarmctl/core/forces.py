@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from swarmctl.core.params import VFParams
 
@@ -32,9 +32,10 @@ _R2_B = 0.5698402909980532
 
 @njit(cache=True)
 def unit(x: float, y: float) -> tuple[float, float, float]:
-    """Unit vector and norm of (x, y); the zero vector maps to (0, 0, 0)."""
+    """Unit vector and norm of (x, y). A vector with no finite, non-zero length (zero,
+    infinite or NaN) maps to (0, 0, 0): no direction means no motion, never a NaN."""
     n = math.sqrt(x * x + y * y)  # hypot's overflow guard is not needed at field scale
-    if n == 0.0:
+    if not 0.0 < n < math.inf:
         return 0.0, 0.0, 0.0
     return x / n, y / n, n
 
@@ -174,7 +175,7 @@ def cohesion_pair(
     return m * ux, m * uy
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def local_forces(
     centre: np.ndarray,
     cohesion: np.ndarray,
@@ -197,7 +198,7 @@ def local_forces(
     f_form = np.zeros((n_rows, 2))
     f_coh = np.zeros((n_rows, 2))
     stiffness = np.zeros(n_rows)
-    for i in prange(n_rows):  # rows are independent: parallel without changing any sum
+    for i in range(n_rows):
         if is_root[i]:
             continue
         cix = centre[i, 0]

@@ -17,11 +17,16 @@ from swarmctl.core.params import FieldBox, VFParams
 
 
 @njit(cache=True)
-def local_step_length(force_norm: float, s_max: float, dt: float) -> float:
-    """Eq. (10): Dist_L = (S_max dT_m / 2) exp(-1 / |F^L|), and 0 for a zero force."""
+def force_step_length(force_norm: float, budget: float, stiffness: float, damped: bool) -> float:
+    """Eq. (10): Dist = budget * exp(-1 / |F|) (0 for no force), the budget being
+    S_max dT_m / 2 for VF's local part; with ``damped``, never more than |F| / stiffness,
+    the distance at which the linearised formation force would vanish."""
     if not force_norm > 0.0:
         return 0.0
-    return 0.5 * s_max * dt * math.exp(-1.0 / force_norm)
+    dist = budget * math.exp(-1.0 / force_norm)
+    if damped and stiffness > 0.0:
+        dist = min(dist, force_norm / stiffness)
+    return dist
 
 
 @njit(cache=True)
@@ -68,9 +73,7 @@ def vf_motion(
             mx, my = root_step(centre[i, 0], centre[i, 1], root_target[i, 0], root_target[i, 1], p)
         else:
             ux, uy, fl = unit(f_local[i, 0], f_local[i, 1])
-            dist_l = local_step_length(fl, p.s_max, p.dt)
-            if p.damped and stiffness[i] > 0.0:
-                dist_l = min(dist_l, fl / stiffness[i])
+            dist_l = force_step_length(fl, half, stiffness[i], p.damped)
             mx = ux * dist_l
             my = uy * dist_l
             if p.follow_root:

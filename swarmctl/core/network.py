@@ -4,7 +4,8 @@ Neighbours (SPEC section 3) are alive nodes of the same key (virtual-force chann
 simulator folds its independent worlds into the key as well) within R_comm of each other,
 on actual drone positions. The search is a cell list: rows sorted by (key, cell) code
 once (numpy's sort), then swept with three monotone cursors, one per cell column, so
-the cost is one sort plus O(n + candidate pairs) whatever the fleet size.
+the cost is one sort plus O(n + candidate pairs) whatever the fleet size (plus sorting
+each neighbour list by id).
 """
 
 from __future__ import annotations
@@ -34,7 +35,13 @@ def _lower_bound(a: np.ndarray, x: int) -> int:
 
 
 @njit(cache=True)
-def _insertion_sort_by_id(idx: np.ndarray, lo: int, hi: int, ids: np.ndarray) -> None:
+def _sort_by_id(idx: np.ndarray, lo: int, hi: int, ids: np.ndarray) -> None:
+    """Sort idx[lo:hi] by ids: insertion sort for the usual handful of neighbours, a full
+    sort for the dense lists of a crowded deployment."""
+    if hi - lo > 24:
+        seg = idx[lo:hi].copy()
+        idx[lo:hi] = seg[np.argsort(ids[seg])]
+        return
     for a in range(lo + 1, hi):
         v = idx[a]
         b = a - 1
@@ -46,14 +53,28 @@ def _insertion_sort_by_id(idx: np.ndarray, lo: int, hi: int, ids: np.ndarray) ->
 
 @njit(cache=True)
 def _cell_codes(pos: np.ndarray, key: np.ndarray, alive: np.ndarray, radius: float):
-    """One int64 per row, ordered by (key, cell column, cell row); -1 for dead rows.
+    """One int64 per row, ordered by (key, cell column, cell row); -1 for absent rows.
 
     Cells are ``radius`` wide, so every neighbour of a row lies in the 3 x 3 cells around
-    it; the three cells of one column are consecutive codes.
+    it; the three cells of one column are consecutive codes. Dead rows, and rows whose
+    position is not finite or absurdly far away (beyond 2^20 cells), are absent: they
+    neither have nor are neighbours, so one stale record cannot break the search.
     """
     n = pos.shape[0]
-    if n == 0:
-        return np.empty(0, dtype=np.int64)
+    code = np.full(n, -1, dtype=np.int64)
+    cx = np.zeros(n, dtype=np.int64)
+    cy = np.zeros(n, dtype=np.int64)
+    live = np.zeros(n, dtype=np.bool_)
+    limit = float(1 << 20)
+    for i in range(n):
+        fx = pos[i, 0] / radius
+        fy = pos[i, 1] / radius
+        if alive[i] and abs(fx) < limit and abs(fy) < limit:  # False for NaN too
+            live[i] = True
+            cx[i] = math.floor(fx)
+            cy[i] = math.floor(fy)
+    if not live.any():
+        return code
     rank = key
     if key.min() < 0 or key.max() >= _SPAN:  # fold arbitrary keys into dense ranks
         uniq = np.unique(key)
@@ -62,35 +83,46 @@ def _cell_codes(pos: np.ndarray, key: np.ndarray, alive: np.ndarray, radius: flo
         rank = np.empty(n, dtype=np.int64)
         for i in range(n):
             rank[i] = _lower_bound(uniq, key[i])
-    cx = np.empty(n, dtype=np.int64)
-    cy = np.empty(n, dtype=np.int64)
+    cx_min = cx[live].min() - 1  # |cx| < 2^20, so shifted columns and rows fit in _SPAN
+    cy_min = cy[live].min() - 1
     for i in range(n):
-        if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1])):
-            raise ValueError("positions must be finite")
-        cx[i] = math.floor(pos[i, 0] / radius)
-        cy[i] = math.floor(pos[i, 1] / radius)
-    cx -= cx.min() - 1
-    cy -= cy.min() - 1
-    if cx.max() + 2 >= _SPAN or cy.max() + 2 >= _SPAN:
-        raise ValueError("positions span too many cells for the neighbour search")
-    code = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        code[i] = (rank[i] * _SPAN + cx[i]) * _SPAN + cy[i] if alive[i] else -1
+        if live[i]:
+            code[i] = (rank[i] * _SPAN + cx[i] - cx_min) * _SPAN + cy[i] - cy_min
     return code
 
 
 @njit(cache=True)
-def _sweep(spos, scode, order, radius, n_rows, pair_i, pair_j):
-    """Candidate pairs in code order with three monotone cursors (one per cell column).
+def _candidate_count(scode, order, n_rows):
+    """How many candidate pairs the sweep will look at: an exact bound on the pairs, found
+    with six monotone cursors (two per cell column) and no distance checks."""
+    n = scode.size
+    lo_c = np.zeros(3, dtype=np.int64)
+    hi_c = np.zeros(3, dtype=np.int64)
+    total = 0
+    for s in range(n):
+        if scode[s] < 0 or order[s] >= n_rows:
+            continue
+        for c in range(3):
+            lo = scode[s] + (c - 1) * _SPAN - 1
+            while lo_c[c] < n and scode[lo_c[c]] < lo:
+                lo_c[c] += 1
+            hi_c[c] = max(hi_c[c], lo_c[c])
+            while hi_c[c] < n and scode[hi_c[c]] <= lo + 2:
+                hi_c[c] += 1
+            total += hi_c[c] - lo_c[c]
+    return total
 
-    Works on positions and codes already permuted into code order, so candidates are
-    read from contiguous memory, and appends branch-free. Amortised O(n + candidates).
-    Returns the number of pairs, or -1 if the buffers were too small.
-    """
+
+@njit(cache=True)
+def _sweep(spos, scode, order, radius, n_rows, pair_i, pair_j):
+    """Neighbour pairs (i, j) in code order, with three monotone cursors (one per cell
+    column) over positions already permuted into code order, so candidates are read from
+    contiguous memory; appends are branch-free. Returns the number of pairs, or -1 as
+    soon as the buffers turn out too small (they must hold every candidate)."""
     n = scode.size
     r2 = radius * radius
     cursor = np.zeros(3, dtype=np.int64)
-    limit = pair_i.size - 1
+    limit = pair_i.size
     m = 0
     for s in range(n):
         i = order[s]
@@ -106,7 +138,7 @@ def _sweep(spos, scode, order, radius, n_rows, pair_i, pair_j):
             cursor[c] = q
             hi = lo + 2
             while q < n and scode[q] <= hi:
-                if m >= limit:
+                if m == limit:
                     return -1
                 dx = x - spos[q, 0]
                 dy = y - spos[q, 1]
@@ -118,20 +150,22 @@ def _sweep(spos, scode, order, radius, n_rows, pair_i, pair_j):
 
 
 @njit(cache=True)
-def _csr_from_sorted(pos, scode, order, ids, radius, n_rows):
+def _csr_from_sorted(pos, scode, order, ids, radius, n_rows, by_id):
+    """Neighbour pairs of the rows in code order, then CSR by row, each list by id."""
     n = scode.size
     spos = np.empty((n, 2))
     for s in range(n):
         spos[s, 0] = pos[order[s], 0]
         spos[s, 1] = pos[order[s], 1]
-    capacity = 8 * max(n_rows, 4)
-    while True:
+    # a guess that fits spread-out swarms; crowded ones get the exact bound and a rerun
+    pair_i = np.empty(16 * max(n_rows, 4), dtype=np.int64)
+    pair_j = np.empty(pair_i.size, dtype=np.int64)
+    m = _sweep(spos, scode, order, radius, n_rows, pair_i, pair_j)
+    if m < 0:
+        capacity = _candidate_count(scode, order, n_rows)
         pair_i = np.empty(capacity, dtype=np.int64)
         pair_j = np.empty(capacity, dtype=np.int64)
         m = _sweep(spos, scode, order, radius, n_rows, pair_i, pair_j)
-        if m >= 0:
-            break
-        capacity *= 4
     ptr = np.zeros(n_rows + 1, dtype=np.int64)
     for k in range(m):
         ptr[pair_i[k] + 1] += 1
@@ -143,8 +177,9 @@ def _csr_from_sorted(pos, scode, order, ids, radius, n_rows):
         i = pair_i[k]
         idx[fill[i]] = pair_j[k]
         fill[i] += 1
-    for i in range(n_rows):
-        _insertion_sort_by_id(idx, ptr[i], ptr[i + 1], ids)
+    if by_id:
+        for i in range(n_rows):
+            _sort_by_id(idx, ptr[i], ptr[i + 1], ids)
     return ptr, idx
 
 
@@ -155,20 +190,23 @@ def neighbour_csr(
     ids: np.ndarray,
     radius: float,
     n_rows: int,
+    by_id: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Neighbour lists of the first ``n_rows`` rows among all rows, as CSR (ptr, idx).
 
-    j is a neighbour of i when i != j, both alive, key[i] == key[j] and
-    |p_i - p_j|^2 <= radius^2. Each list is sorted by ``ids`` so that force sums are taken
-    in one fixed order by the simulator and by a single drone alike.
+    j is a neighbour of i when i != j, both alive (and at a finite position),
+    key[i] == key[j] and |p_i - p_j|^2 <= radius^2. Each list is sorted by ``ids`` so
+    that force sums are taken in one fixed order by the simulator and by a single drone
+    alike (ids must be unique among the rows that can be neighbours). ``by_id=False``
+    skips that sort, for graphs used only for their connectivity.
     """
-    if not radius > 0.0:
+    if not 0.0 < radius < math.inf:
         raise ValueError(f"neighbour radius must be positive, got {radius}")
     if not 0 <= n_rows <= pos.shape[0]:
         raise ValueError(f"n_rows {n_rows} outside 0..{pos.shape[0]}")
     code = _cell_codes(pos, np.asarray(key, dtype=np.int64), alive, float(radius))
     order = np.argsort(code)  # numpy's sort is several times faster than numba's here
-    return _csr_from_sorted(pos, code[order], order, ids, float(radius), n_rows)
+    return _csr_from_sorted(pos, code[order], order, ids, float(radius), n_rows, by_id)
 
 
 @njit(cache=True)

@@ -90,11 +90,21 @@ def node_step(
     """A drone's own step: row 0 is itself, rows 1.. everything it currently hears.
 
     Neighbours are selected here exactly as the simulator selects them (same channel,
-    alive, within R_comm); rows of other channels or out of range are ignored. Row 0's
+    alive, within R_comm); rows of other channels or out of range are ignored, and so are
+    rows that cannot be trusted: an echo of its own id, a second row of an id already
+    seen (the first one counts), a non-finite position, centre or cohesion value. Row 0's
     cohesion value is recomputed from its own centre and its root's centre; the others'
     are the values they announced. Returns one-row arrays.
     """
+    if not (np.isfinite(pos[0]).all() and np.isfinite(centre[0]).all()):
+        raise ValueError("own position and centre must be finite")
     n = ids.shape[0]
+    _, first = np.unique(ids, return_index=True)
+    usable = np.zeros(n, dtype=np.bool_)
+    usable[first] = True  # row 0 is the first row of its own id, so it is kept
+    usable &= np.isfinite(pos).all(axis=1) & np.isfinite(centre).all(axis=1)
+    usable &= np.isfinite(cohesion)
+    alive = np.asarray(alive, dtype=np.bool_) & usable
     own_root = np.full((n, 2), np.nan)
     own_root[0] = root_centre
     roles = np.zeros(n, dtype=np.bool_)

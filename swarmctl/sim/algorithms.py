@@ -44,9 +44,11 @@ def register(name: str) -> Callable[[StepperFactory], StepperFactory]:
     return add
 
 
-def comm_graph(swarm: Swarm, r_comm: float) -> Graph:
-    """Same-world, same-channel, alive nodes within R_comm (positions)."""
-    return neighbour_csr(swarm.pos, swarm.key(), swarm.alive, swarm.ids, r_comm, swarm.pos.shape[0])
+def comm_graph(swarm: Swarm, r_comm: float, by_id: bool = True) -> Graph:
+    """Same-world, same-channel, alive nodes within R_comm (positions); ``by_id=False``
+    when the graph only serves the connectivity statistics."""
+    rows = swarm.pos.shape[0]
+    return neighbour_csr(swarm.pos, swarm.key(), swarm.alive, swarm.ids, r_comm, rows, by_id)
 
 
 @register("vf")
@@ -126,7 +128,7 @@ class RandomWalk(_Walk):
     """A new uniformly random heading every period, reflecting at the field boundary."""
 
     def step(self, swarm: Swarm, t: float) -> Graph:
-        graph = comm_graph(swarm, self.r_comm)
+        graph = comm_graph(swarm, self.r_comm, by_id=False)
         heading = self.draw(lambda rng: rng.uniform(0.0, 2 * math.pi, self.n))
         swarm.pos = random_walk_step(swarm.pos, heading, self.step_m, self.box)
         return graph
@@ -142,7 +144,7 @@ class CorrelatedWalk(_Walk):
         self.heading = self.draw(lambda rng: rng.uniform(0.0, 2 * math.pi, self.n))
 
     def step(self, swarm: Swarm, t: float) -> Graph:
-        graph = comm_graph(swarm, self.r_comm)
+        graph = comm_graph(swarm, self.r_comm, by_id=False)
         turn = self.draw(lambda rng: rng.normal(0.0, self.sigma, self.n))
         swarm.pos, self.heading = correlated_walk_step(
             swarm.pos, self.heading, turn, self.step_m, self.box

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from swarmctl.config import Config
 from swarmctl.core.events import EventModel
+from swarmctl.sim.algorithms import ALGORITHMS
 from swarmctl.sim.runner import RunResult, simulate
 
 FIGURES: dict[int, EventModel] = {
@@ -25,7 +26,7 @@ FIGURES: dict[int, EventModel] = {
     12: EventModel.MOBILE,
     13: EventModel.REGIONAL,
 }
-ALGORITHMS_PLOTTED = ("vf", "virfid", "rw", "rw-correlated")
+ALGORITHMS_PLOTTED = tuple(ALGORITHMS)  # the paper's three and rw-correlated
 
 
 @dataclass(frozen=True)
@@ -91,11 +92,7 @@ def plan(figures: Iterable[int]) -> list[Job]:
     ]
 
 
-def _run_job(config: Config, job: Job, seeds: Sequence[int], threads: int | None) -> Point:
-    if threads is not None:
-        import numba
-
-        numba.set_num_threads(threads)
+def _run_job(config: Config, job: Job, seeds: Sequence[int]) -> Point:
     cfg = config.with_overrides({job.key: job.x})
     return Point(job, simulate(cfg, job.algorithm, FIGURES[job.figure], seeds).result)
 
@@ -112,18 +109,22 @@ def run_experiment(
     points: list[Point] = []
     if workers <= 1:
         for job in jobs:
-            points.append(_run_job(config, job, seeds, None))
+            points.append(_run_job(config, job, seeds))
             if on_done:
                 on_done(points[-1])
     else:
-        # spawn, not fork: numba's thread pool does not survive a fork once it has started
+        # spawn, not fork: a forked child inherits whatever threads the parent runs
         spawn = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=spawn) as pool:
-            futures = [pool.submit(_run_job, config, job, seeds, 1) for job in jobs]
-            for future in as_completed(futures):
-                points.append(future.result())
-                if on_done:
-                    on_done(points[-1])
+            futures = [pool.submit(_run_job, config, job, seeds) for job in jobs]
+            try:
+                for future in as_completed(futures):
+                    points.append(future.result())
+                    if on_done:
+                        on_done(points[-1])
+            except BaseException:  # a failed point or Ctrl-C: do not run the rest
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
     order = {j: k for k, j in enumerate(plan(figures))}
     return sorted(points, key=lambda p: order[p.job])
 

@@ -1,7 +1,7 @@
 """A scripted VF mission in the simulator: form, relocate, split toward a second site, merge.
 
 Used by the tests (tests/unit/sim/test_scenarios.py) and by the design comparison
-(benchmarks/vf_ablation.py), so both judge exactly the same flight.
+(benchmarks/tuning.py), so both judge exactly the same flight.
 """
 
 from __future__ import annotations
@@ -47,6 +47,16 @@ class MissionLog:
     split_centres: list[np.ndarray] = field(default_factory=list)
     merge_connected: np.ndarray | None = None
     sim: Simulation | None = None
+    root_id: int = 0  # the original root (node ids are row indices within a world)
+
+    def root_offset(self, centres: np.ndarray) -> float:
+        """Distance from the root's centre to the centroid of the other centres."""
+        others = np.delete(centres, self.root_id, axis=0)
+        return float(np.linalg.norm(others.mean(axis=0) - centres[self.root_id]))
+
+    def reach(self, centres: np.ndarray) -> float:
+        """Distance from the root's centre to the farthest centre."""
+        return float(np.linalg.norm(centres - centres[self.root_id], axis=1).max())
 
     def split_gap(self, w: int) -> float:
         """Smallest distance between drones of the two networks after the split phase."""
@@ -58,7 +68,7 @@ class MissionLog:
         """Members closer to the other network's root than to their own, after the split."""
         ch, c = self.split_channels[w], self.split_centres[w]
         new = ch == self.plans[w].new_root
-        d_old = np.linalg.norm(c - self.relocated[w][0], axis=1)
+        d_old = np.linalg.norm(c - self.relocated[w][self.root_id], axis=1)
         d_new = np.linalg.norm(c - c[self.plans[w].new_root], axis=1)
         return int((new & (d_old < d_new)).sum() + (~new & (d_new < d_old)).sum())
 
@@ -66,12 +76,15 @@ class MissionLog:
 def run_mission(
     config: Config, seeds: Sequence[int], plan: MissionPlan | None = None
 ) -> MissionLog:
-    """Fly ``plan`` on every seed at once; the config's field must leave room to move."""
+    """Fly ``plan`` on every seed at once; the config's field must leave room to move.
+
+    Node ids are row indices within a world, so ``centres[root_id]`` is the root's."""
     plan = plan or MissionPlan()
     speed = config.vf.relocate_speed_m_s
     cfg = config.with_overrides({"sim.duration_s": plan.duration(speed)})
     sim = Simulation(cfg, "vf", seeds)
-    swarm, worlds, log = sim.swarm, range(len(seeds)), MissionLog(sim=sim)
+    root = cfg.uav.root_id
+    swarm, worlds, log = sim.swarm, range(len(seeds)), MissionLog(sim=sim, root_id=root)
 
     def centres() -> list[np.ndarray]:
         return [swarm.centre[swarm.rows_of(w)].copy() for w in worlds]
@@ -79,17 +92,17 @@ def run_mission(
     sim.run(plan.form_s)
     log.formed = centres()
     for w in worlds:
-        root = log.formed[w][0]
-        swarm.relocate(w, cfg.uav.root_id, (root[0] + plan.relocate_m, root[1]))
+        x, y = log.formed[w][root]
+        swarm.relocate(w, root, (x + plan.relocate_m, y))
     k = sim.k
     sim.run(sim.t + plan.relocate_m / speed + plan.settle_s)
     log.relocation_connected = sim.connected[k : sim.k].copy()
     log.relocated = centres()
     for w in worlds:
         c = log.relocated[w]
-        log.areas.append((float(c[:, 0].max() + plan.split_beyond_edge_m), float(c[0, 1])))
+        log.areas.append((float(c[:, 0].max() + plan.split_beyond_edge_m), float(c[root, 1])))
         log.plans.append(
-            swarm.split(w, cfg.uav.root_id, log.areas[-1], plan.split_count, cfg.uav.comm_range_m)
+            swarm.split(w, root, log.areas[-1], plan.split_count, cfg.uav.comm_range_m)
         )
     k = sim.k
     sim.run(sim.t + plan.split_s)
@@ -98,7 +111,7 @@ def run_mission(
     log.split_pos = [swarm.pos[swarm.rows_of(w)].copy() for w in worlds]
     log.split_centres = centres()
     for w in worlds:
-        swarm.merge(w, log.plans[w].new_root, cfg.uav.root_id)
+        swarm.merge(w, log.plans[w].new_root, root)
     k = sim.k
     sim.run()
     log.merge_connected = sim.connected[k : sim.k].copy()

@@ -26,7 +26,7 @@ _STYLE = {
 def plot_run(outcome: Outcome, path: Path, world: int = 0) -> None:
     """Seed ``world``: drone tracks, final circle centres and circles, events seen/missed."""
     sim, cfg = outcome.sim, outcome.sim.config
-    tracks = sim.tracks[: sim.k + 1, world]
+    tracks = sim.tracks[:, world]
     rows = sim.swarm.rows_of(world)
     centres = sim.swarm.centre[rows]
     events, seen = outcome.events[world], outcome.detected[world]

@@ -63,12 +63,38 @@ def make_events(config: Config, model: EventModel, rng: np.random.Generator) -> 
     )
 
 
+MEMORY_LIMIT_BYTES = 8 * 2**30
+"""Refuse a batch whose tracks and events would not fit comfortably in memory."""
+
+
+class TooLarge(ValueError):
+    """A batch that would need more memory than ``MEMORY_LIMIT_BYTES``; nothing was run."""
+
+
+def periods(config: Config) -> int:
+    """Number of whole periods dT_m in T_sim (samples never run past T_sim)."""
+    return math.floor(config.sim.duration_s / config.sim.dt_s + 1e-9)
+
+
+def check_size(config: Config, n_seeds: int) -> None:
+    """Raise TooLarge before allocating a batch that cannot fit."""
+    n, m = config.uav.count, config.events.count
+    need = 8 * n_seeds * (2 * n * (periods(config) + 1) + 8 * m + 16 * n)
+    if need > MEMORY_LIMIT_BYTES:
+        raise TooLarge(
+            f"{n_seeds} seeds x {n} UAVs x {periods(config) + 1} samples (+ {m} events) "
+            f"would need {need / 2**30:.1f} GiB (limit {MEMORY_LIMIT_BYTES / 2**30:.0f} GiB): "
+            "use fewer seeds, UAVs or a shorter sim.duration_s"
+        )
+
+
 class Simulation:
     """S seeds of one algorithm stepped together; tracks of every node at every period."""
 
     def __init__(self, config: Config, algorithm: str, seeds: Sequence[int]):
         if algorithm not in ALGORITHMS:
             raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(ALGORITHMS)}")
+        check_size(config, len(seeds))
         self.config = config
         self.seeds = list(seeds)
         streams = [seed_streams(s) for s in self.seeds]
@@ -79,10 +105,10 @@ class Simulation:
         )
         self.stepper = ALGORITHMS[algorithm](config, [m for _, _, m in streams], self.swarm)
         self.dt = config.sim.dt_s
-        self.n_steps = round(config.sim.duration_s / self.dt)
+        self.n_steps = periods(config)
         s, n = len(self.seeds), config.uav.count
-        self.tracks = np.full((self.n_steps + 1, s, n, 2), np.nan)
-        self.tracks[0] = self.swarm.pos.reshape(s, n, 2)
+        self._tracks = np.empty((self.n_steps + 1, s, n, 2))  # filled as the run goes
+        self._tracks[0] = self.swarm.pos.reshape(s, n, 2)
         self.connected = np.zeros((self.n_steps, s), dtype=bool)
         self.k = 0
 
@@ -92,7 +118,13 @@ class Simulation:
 
     @property
     def times(self) -> np.ndarray:
+        """Sample times so far, one per period: (k + 1,)."""
         return np.arange(self.k + 1) * self.dt
+
+    @property
+    def tracks(self) -> np.ndarray:
+        """Drone positions at ``times``: (k + 1, seeds, nodes, 2)."""
+        return self._tracks[: self.k + 1]
 
     def step(self) -> None:
         """One period dT_m for every world; records positions and connectivity."""
@@ -102,7 +134,7 @@ class Simulation:
         ptr, idx = self.stepper.step(swarm, self.t)
         self.connected[self.k] = self._worlds_connected(ptr, idx)
         self.k += 1
-        self.tracks[self.k] = swarm.pos.reshape(swarm.n_worlds, swarm.n_nodes, 2)
+        self._tracks[self.k] = swarm.pos.reshape(swarm.n_worlds, swarm.n_nodes, 2)
 
     def run(self, until_s: float | None = None) -> None:
         """Step until ``until_s`` (default: the configured duration, which it cannot pass)."""

@@ -86,6 +86,7 @@ class Swarm:
         return _root_view(self.key(), self.is_root & self.alive, self.centre, self.target)
 
     def rows_of(self, world: int) -> slice:
+        """The rows of one world; a slice, so indexing with it gives writable views."""
         return slice(world * self.n_nodes, (world + 1) * self.n_nodes)
 
     # ground-station operations ------------------------------------------------------
@@ -97,10 +98,11 @@ class Swarm:
         """
         self._check_inside(point)
         rows = self.rows_of(world)
-        hit = self.is_root[rows] & (self.channel[rows] == channel)
+        hit = self.is_root[rows] & (self.channel[rows] == channel) & self.alive[rows]
         if not hit.any():
-            raise ValueError(f"world {world}: channel {channel} has no root")
-        self.target[rows][hit] = point
+            raise Refused(f"channel {channel} has no live root")
+        targets = self.target[rows]  # a view: rows is a slice
+        targets[hit] = point
 
     def split(
         self, world: int, channel: int, area: tuple[float, float], count: int, r_comm: float
@@ -123,7 +125,8 @@ class Swarm:
         self.channel[rows], self.is_root[rows] = apply_split(
             self.ids[rows], self.channel[rows], self.is_root[rows], plan
         )
-        self.target[rows][self.ids[rows] == plan.new_root] = area
+        targets = self.target[rows]
+        targets[self.ids[rows] == plan.new_root] = area
         return plan
 
     def merge(self, world: int, src: int, dst: int) -> None:
@@ -131,7 +134,8 @@ class Swarm:
         self.channel[rows], self.is_root[rows] = merge_channels(
             self.channel[rows], self.is_root[rows], self.alive[rows], src, dst
         )
-        self.target[rows][~self.is_root[rows]] = np.nan
+        targets = self.target[rows]
+        targets[~self.is_root[rows]] = np.nan
 
     def _check_inside(self, point: tuple[float, float]) -> None:
         x, y = point

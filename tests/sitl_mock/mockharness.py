@@ -27,8 +27,9 @@ M = mavlink
 class Harness:
     """Drives a :class:`FleetSim` with a fake clock, as a ground station would over UDP."""
 
-    def __init__(self, personality: Personality, count: int = 1, tick_hz: float = 25.0,
-                 **config: object) -> None:
+    def __init__(
+        self, personality: Personality, count: int = 1, tick_hz: float = 25.0, **config: object
+    ) -> None:
         self.now = 0.0
         self.tick_hz = tick_hz
         cfg = FleetConfig(count, personality, ORIGIN, tick_hz=tick_hz, **config)  # type: ignore[arg-type]
@@ -53,8 +54,14 @@ class Harness:
         """Replies of vehicle ``i`` to ``msg``."""
         return self.send_raw(msg.pack(self.gcs), i)
 
-    def command(self, command: int, *params: float, i: int = 0, target: int | None = None,
-                component: int = 1) -> M.MAVLink_message:
+    def command(
+        self,
+        command: int,
+        *params: float,
+        i: int = 0,
+        target: int | None = None,
+        component: int = 1,
+    ) -> M.MAVLink_message:
         """COMMAND_LONG; returns the COMMAND_ACK (asserts there is one)."""
         p = [*params] + [0.0] * (7 - len(params))
         sysid = i + 1 if target is None else target
@@ -81,29 +88,45 @@ class Harness:
         assert found, f"no {msg_type} from vehicle {i}"
         return found[-1]
 
-    def velocity(self, vn: float, ve: float, vd: float, i: int = 0,
-                 frame: int = M.MAV_FRAME_LOCAL_NED) -> None:
+    def velocity(
+        self, vn: float, ve: float, vd: float, i: int = 0, frame: int = M.MAV_FRAME_LOCAL_NED
+    ) -> None:
         """A velocity-only SET_POSITION_TARGET_LOCAL_NED (as swarmctl streams it)."""
         mask = VELOCITY_ONLY_MASK
-        self.send(M.MAVLink_set_position_target_local_ned_message(
-            0, i + 1, 1, frame, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0), i)
+        self.send(
+            M.MAVLink_set_position_target_local_ned_message(
+                0, i + 1, 1, frame, mask, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0
+            ),
+            i,
+        )
 
 
 VELOCITY_ONLY_MASK = (
-    M.POSITION_TARGET_TYPEMASK_X_IGNORE | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
-    | M.POSITION_TARGET_TYPEMASK_Z_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-    | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+    M.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_Z_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
 POSITION_ONLY_MASK = (
-    M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-    | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+    M.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
 
 
 @contextmanager
-def running_fleet(personality: Personality, count: int = 1, **server: object) -> Iterator[
-        FleetThread]:
+def running_fleet(
+    personality: Personality, count: int = 1, **server: object
+) -> Iterator[FleetThread]:
     """A real MockServer on ephemeral loopback ports, on its own thread; always stopped."""
     config = FleetConfig(count, personality, ORIGIN)
     thread = FleetThread(MockServer(config, base_port=0, **server))  # type: ignore[arg-type]
@@ -127,8 +150,12 @@ def pymavlink_client(port: int) -> Iterator[object]:
     previous = os.environ.get("MAVLINK20")
     os.environ["MAVLINK20"] = "1"
     try:
-        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=GCS_SYSID,
-                                          source_component=GCS_COMPID, dialect="common")
+        conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}",
+            source_system=GCS_SYSID,
+            source_component=GCS_COMPID,
+            dialect="common",
+        )
     finally:
         if previous is None:
             os.environ.pop("MAVLINK20", None)

@@ -16,29 +16,49 @@ import pytest
 
 ORIGIN = "47.397742,8.545594,488"
 BASE = [sys.executable, "-m", "sitl_mock"]
-LINE = re.compile(r"^sysid=(\d+) endpoint=udp://127\.0\.0\.1:(\d+) home=(-?[\d.]+),(-?[\d.]+),"
-                  r"(-?[\d.]+)$")
+LINE = re.compile(
+    r"^sysid=(\d+) endpoint=udp://127\.0\.0\.1:(\d+) home=(-?[\d.]+),(-?[\d.]+),"
+    r"(-?[\d.]+)$"
+)
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*BASE, *args], capture_output=True, text=True, timeout=30)
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["--count", "2", "--personality", "px4", "--origin", "47.3,8.5"], "--origin"),
-    (["--count", "2", "--personality", "px4", "--origin", "95,8.5,400"], "--origin"),
-    (["--count", "2", "--personality", "px4", "--origin", "a,b,c"], "--origin"),
-    (["--count", "0", "--personality", "px4", "--origin", ORIGIN], "--count"),
-    (["--count", "-3", "--personality", "px4", "--origin", ORIGIN], "--count"),
-    (["--count", "256", "--personality", "px4", "--origin", ORIGIN], "--count"),
-    (["--count", "10", "--personality", "px4", "--origin", ORIGIN, "--base-port", "65530"],
-     "overflows"),
-    (["--count", "2", "--personality", "inav", "--origin", ORIGIN], "--personality"),
-    (["--count", "2", "--personality", "px4", "--origin", ORIGIN, "--spacing", "-1"],
-     "--spacing"),
-    (["--count", "2", "--personality", "px4", "--origin", ORIGIN, "--scenario", "/nonexistent"],
-     "cannot read scenario"),
-])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--count", "2", "--personality", "px4", "--origin", "47.3,8.5"], "--origin"),
+        (["--count", "2", "--personality", "px4", "--origin", "95,8.5,400"], "--origin"),
+        (["--count", "2", "--personality", "px4", "--origin", "a,b,c"], "--origin"),
+        (["--count", "0", "--personality", "px4", "--origin", ORIGIN], "--count"),
+        (["--count", "-3", "--personality", "px4", "--origin", ORIGIN], "--count"),
+        (["--count", "256", "--personality", "px4", "--origin", ORIGIN], "--count"),
+        (
+            ["--count", "10", "--personality", "px4", "--origin", ORIGIN, "--base-port", "65530"],
+            "overflows",
+        ),
+        (["--count", "2", "--personality", "inav", "--origin", ORIGIN], "--personality"),
+        (
+            ["--count", "2", "--personality", "px4", "--origin", ORIGIN, "--spacing", "-1"],
+            "--spacing",
+        ),
+        (
+            [
+                "--count",
+                "2",
+                "--personality",
+                "px4",
+                "--origin",
+                ORIGIN,
+                "--scenario",
+                "/nonexistent",
+            ],
+            "cannot read scenario",
+        ),
+    ],
+)
 def test_bad_arguments_exit_2_with_one_line(args: list[str], needle: str) -> None:
     result = run_cli(*args)
     assert result.returncode == 2
@@ -50,8 +70,9 @@ def test_bad_arguments_exit_2_with_one_line(args: list[str], needle: str) -> Non
 def test_invalid_scenario_names_the_key(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("events:\n  - at: 3\n    fault: packet_loss\n    percent: 400\n")
-    result = run_cli("--count", "2", "--personality", "px4", "--origin", ORIGIN,
-                     "--scenario", str(bad))
+    result = run_cli(
+        "--count", "2", "--personality", "px4", "--origin", ORIGIN, "--scenario", str(bad)
+    )
     assert result.returncode == 2
     assert "events[0].percent" in result.stderr and str(bad) in result.stderr
 
@@ -63,8 +84,9 @@ def test_console_script_points_at_cli_main() -> None:
 
 @contextmanager
 def mock_process(*args: str) -> Iterator[tuple[subprocess.Popen[str], list[str]]]:
-    proc = subprocess.Popen([*BASE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(
+        [*BASE, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
         assert proc.stdout is not None
         lines = []
@@ -87,8 +109,18 @@ def mock_process(*args: str) -> Iterator[tuple[subprocess.Popen[str], list[str]]
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_prints_endpoints_and_exits_0_with_sockets_closed(sig: signal.Signals) -> None:
-    with mock_process("--count", "3", "--personality", "arducopter", "--origin", ORIGIN,
-                      "--base-port", "0", "--spacing", "10") as (proc, lines):
+    with mock_process(
+        "--count",
+        "3",
+        "--personality",
+        "arducopter",
+        "--origin",
+        ORIGIN,
+        "--base-port",
+        "0",
+        "--spacing",
+        "10",
+    ) as (proc, lines):
         parsed = [LINE.match(line) for line in lines]
         assert all(parsed) and len(parsed) == 3, lines
         sysids = [int(m.group(1)) for m in parsed if m]
@@ -109,7 +141,8 @@ def test_port_in_use_is_a_clear_error() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
         port = busy.getsockname()[1]
-        result = run_cli("--count", "1", "--personality", "px4", "--origin", ORIGIN,
-                         "--base-port", str(port))
+        result = run_cli(
+            "--count", "1", "--personality", "px4", "--origin", ORIGIN, "--base-port", str(port)
+        )
     assert result.returncode == 1
     assert "cannot bind" in result.stderr and len(result.stderr.strip().splitlines()) == 1

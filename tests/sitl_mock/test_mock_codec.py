@@ -68,19 +68,30 @@ def test_random_bytes_never_crash_a_vehicle(data: bytes) -> None:
     h.send_raw(data)
     h.send_raw(frame(HEARTBEAT) + data)
     h.advance(0.1)  # still ticking and talking afterwards
-    assert h.send(M.MAVLink_command_long_message(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0))[0].result \
+    assert (
+        h.send(M.MAVLink_command_long_message(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0))[0].result
         == M.MAV_RESULT_UNSUPPORTED
+    )
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=7, max_size=7),
-       st.integers(0, 600), st.sampled_from(list(Personality)))
-def test_any_command_long_parameters_get_an_ack(params: list[float], command: int,
-                                                personality: Personality) -> None:
+@given(
+    st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=7, max_size=7),
+    st.integers(0, 600),
+    st.sampled_from(list(Personality)),
+)
+def test_any_command_long_parameters_get_an_ack(
+    params: list[float], command: int, personality: Personality
+) -> None:
     h = Harness(personality)
     ack = h.command(command, *params)
-    assert ack.result in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_FAILED,
-                          M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_UNSUPPORTED)
+    assert ack.result in (
+        M.MAV_RESULT_ACCEPTED,
+        M.MAV_RESULT_DENIED,
+        M.MAV_RESULT_FAILED,
+        M.MAV_RESULT_TEMPORARILY_REJECTED,
+        M.MAV_RESULT_UNSUPPORTED,
+    )
 
 
 def test_malformed_packets_are_counted_per_vehicle(harness: Harness) -> None:
@@ -129,8 +140,14 @@ def test_sysid_param_matches_system_id(harness: Harness) -> None:
 
 
 def test_mode_numbers_are_the_firmware_ones() -> None:
-    assert (CopterMode.STABILIZE, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL,
-            CopterMode.LAND, CopterMode.BRAKE) == (0, 4, 5, 6, 9, 17)
+    assert (
+        CopterMode.STABILIZE,
+        CopterMode.GUIDED,
+        CopterMode.LOITER,
+        CopterMode.RTL,
+        CopterMode.LAND,
+        CopterMode.BRAKE,
+    ) == (0, 4, 5, 6, 9, 17)
     assert px4_custom_mode(Px4MainMode.OFFBOARD) == 6 << 16
     assert px4_custom_mode(Px4MainMode.AUTO, Px4SubMode.LOITER) == (3 << 24) | (4 << 16)
     assert px4_custom_mode(Px4MainMode.AUTO, Px4SubMode.TAKEOFF) == (2 << 24) | (4 << 16)
@@ -140,15 +157,19 @@ def test_mode_numbers_are_the_firmware_ones() -> None:
     assert px4_split_custom_mode(px4_custom_mode(Px4MainMode.AUTO, Px4SubMode.LAND)) == (4, 6)
 
 
-@pytest.mark.parametrize("main,sub,expected", [
-    (Px4MainMode.AUTO, 99, M.MAV_RESULT_TEMPORARILY_REJECTED),
-    (Px4MainMode.AUTO, Px4SubMode.MISSION, M.MAV_RESULT_TEMPORARILY_REJECTED),  # no mission
-    (Px4MainMode.POSCTL, 0, M.MAV_RESULT_ACCEPTED),
-])
+@pytest.mark.parametrize(
+    "main,sub,expected",
+    [
+        (Px4MainMode.AUTO, 99, M.MAV_RESULT_TEMPORARILY_REJECTED),
+        (Px4MainMode.AUTO, Px4SubMode.MISSION, M.MAV_RESULT_TEMPORARILY_REJECTED),  # no mission
+        (Px4MainMode.POSCTL, 0, M.MAV_RESULT_ACCEPTED),
+    ],
+)
 def test_px4_set_mode_results(main: int, sub: int, expected: int) -> None:
     h = Harness(Personality.PX4)
-    assert h.result(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub) == \
-        expected
+    assert (
+        h.result(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub) == expected
+    )
 
 
 def test_copter_set_mode_results() -> None:

@@ -35,30 +35,40 @@ def test_shipped_scenarios_are_valid(path: Path) -> None:
 
 
 def test_scenario_events_parse_into_typed_faults() -> None:
-    s = parse_scenario({"events": [
-        {"at": 1, "fault": "kill", "vehicles": [0]},
-        {"at": 2.5, "fault": "packet_loss", "percent": 30},
-        {"at": 3, "fault": "wind", "vehicles": "all", "north_m_s": 2},
-        {"at": 4, "fault": "gps_loss", "vehicles": [1]},
-        {"at": 5, "fault": "set_param", "name": "RTL_ALT", "value": 3000},
-    ]}, count=2)
+    s = parse_scenario(
+        {
+            "events": [
+                {"at": 1, "fault": "kill", "vehicles": [0]},
+                {"at": 2.5, "fault": "packet_loss", "percent": 30},
+                {"at": 3, "fault": "wind", "vehicles": "all", "north_m_s": 2},
+                {"at": 4, "fault": "gps_loss", "vehicles": [1]},
+                {"at": 5, "fault": "set_param", "name": "RTL_ALT", "value": 3000},
+            ]
+        },
+        count=2,
+    )
     kinds = [type(e) for e in s.events]
     assert kinds == [Kill, PacketLoss, Wind, GpsLoss, SetParam]
     assert s.events[1].vehicles == "all" and s.events[1].percent == 30
 
 
-@pytest.mark.parametrize("data,key", [
-    ({"events": [{"at": "soon", "fault": "kill"}]}, "events[0].at"),
-    ({"events": [{"at": 1, "fault": "explode"}]}, "events[0].fault"),
-    ({"events": [{"at": 1, "fault": "packet_loss", "percent": 150}]}, "events[0].percent"),
-    ({"events": [{"at": 1, "fault": "latency"}]}, "events[0]"),
-    ({"events": [{"at": 1, "fault": "kill", "color": "red"}]}, "`color`"),
-    ({"events": [{"at": 1, "fault": "kill", "vehicles": [5]}]}, "events[0].vehicles"),
-    ({"events": [{"at": -1, "fault": "kill"}]}, "events[0].at"),
-    ({"evnts": []}, "evnts"),
-    ({"events": [{"at": 1, "fault": "set_param", "name": "NOPE", "value": 1}]},
-     "events[0].name"),
-])
+@pytest.mark.parametrize(
+    "data,key",
+    [
+        ({"events": [{"at": "soon", "fault": "kill"}]}, "events[0].at"),
+        ({"events": [{"at": 1, "fault": "explode"}]}, "events[0].fault"),
+        ({"events": [{"at": 1, "fault": "packet_loss", "percent": 150}]}, "events[0].percent"),
+        ({"events": [{"at": 1, "fault": "latency"}]}, "events[0]"),
+        ({"events": [{"at": 1, "fault": "kill", "color": "red"}]}, "`color`"),
+        ({"events": [{"at": 1, "fault": "kill", "vehicles": [5]}]}, "events[0].vehicles"),
+        ({"events": [{"at": -1, "fault": "kill"}]}, "events[0].at"),
+        ({"evnts": []}, "evnts"),
+        (
+            {"events": [{"at": 1, "fault": "set_param", "name": "NOPE", "value": 1}]},
+            "events[0].name",
+        ),
+    ],
+)
 def test_invalid_scenarios_name_the_key(data: object, key: str) -> None:
     names = {d.name for d in RULES[Personality.PX4].param_defs(1)}
     with pytest.raises(ScenarioError) as err:
@@ -106,7 +116,8 @@ def test_battery_failure_fault_forces_a_landing() -> None:
     h.advance(1.5)
     assert h.last("BATTERY_STATUS").charge_state == M.MAV_BATTERY_CHARGE_STATE_FAILED
     assert not h.last("SYS_STATUS").onboard_control_sensors_health & (
-        M.MAV_SYS_STATUS_SENSOR_BATTERY)
+        M.MAV_SYS_STATUS_SENSOR_BATTERY
+    )
 
 
 def test_gps_loss_fault_stops_px4_global_position() -> None:

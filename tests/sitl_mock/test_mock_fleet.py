@@ -23,8 +23,9 @@ def test_grid_layout_spaces_homes_by_the_spacing() -> None:
 
 
 def test_random_layout_is_seeded_and_inside_its_square() -> None:
-    cfg = FleetConfig(50, Personality.ARDUCOPTER, ORIGIN, layout=Layout.RANDOM, spacing_m=4.0,
-                      seed=3)
+    cfg = FleetConfig(
+        50, Personality.ARDUCOPTER, ORIGIN, layout=Layout.RANDOM, spacing_m=4.0, seed=3
+    )
     a = home_offsets(cfg, np.random.default_rng(cfg.seed))
     b = home_offsets(cfg, np.random.default_rng(cfg.seed))
     assert np.array_equal(a, b)
@@ -32,8 +33,9 @@ def test_random_layout_is_seeded_and_inside_its_square() -> None:
     assert len({tuple(row) for row in a.round(3)}) == 50
 
 
-@pytest.mark.parametrize("bad", [dict(count=0), dict(count=256), dict(spacing_m=-1.0),
-                                 dict(tick_hz=0.0)])
+@pytest.mark.parametrize(
+    "bad", [dict(count=0), dict(count=256), dict(spacing_m=-1.0), dict(tick_hz=0.0)]
+)
 def test_fleet_config_rejects_bad_values(bad: dict) -> None:
     args = dict(count=2, personality=Personality.PX4, origin=ORIGIN) | bad
     with pytest.raises(ValueError):

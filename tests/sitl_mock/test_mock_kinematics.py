@@ -26,8 +26,9 @@ FRAME = Airframe()
 AIRBORNE = KinState(pos=(0.0, 0.0, -10.0), on_ground=False)
 
 
-def run(state: KinState, cmd: KinCommand, seconds: float, frame: Airframe = FRAME,
-        wind=(0.0, 0.0, 0.0)) -> KinState:
+def run(
+    state: KinState, cmd: KinCommand, seconds: float, frame: Airframe = FRAME, wind=(0.0, 0.0, 0.0)
+) -> KinState:
     for _ in range(round(seconds / DT)):
         state = step(state, cmd, DT, frame, wind)
     return state
@@ -114,15 +115,22 @@ def test_yaw_turns_at_a_bounded_rate_the_short_way() -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(vn=st.floats(-40, 40), ve=st.floats(-40, 40), vd=st.floats(-10, 10),
-       alt=st.floats(0, 100), dt=st.floats(0.001, 0.2))
-def test_step_never_goes_underground_or_breaks_the_accel_limit(vn: float, ve: float, vd: float,
-                                                               alt: float, dt: float) -> None:
+@given(
+    vn=st.floats(-40, 40),
+    ve=st.floats(-40, 40),
+    vd=st.floats(-10, 10),
+    alt=st.floats(0, 100),
+    dt=st.floats(0.001, 0.2),
+)
+def test_step_never_goes_underground_or_breaks_the_accel_limit(
+    vn: float, ve: float, vd: float, alt: float, dt: float
+) -> None:
     state = KinState(pos=(0.0, 0.0, -alt), on_ground=alt == 0.0)
     new = step(state, KinCommand(Motion.VELOCITY, vel=(vn, ve, vd)), dt, FRAME)
     assert new.pos[2] <= 0.0
     assert math.hypot(new.vel[0] - state.vel[0], new.vel[1] - state.vel[1]) <= (
-        FRAME.accel_h * dt + 1e-9)
+        FRAME.accel_h * dt + 1e-9
+    )
     assert step(state, KinCommand(Motion.VELOCITY, vel=(vn, ve, vd)), dt, FRAME) == new  # pure
 
 
@@ -134,8 +142,14 @@ def test_gps_noise_is_reproducible_with_an_injected_generator() -> None:
     assert a[:, 2].std() == pytest.approx(3.0, rel=0.3)
 
 
-LIMITS = GuidanceLimits(cruise_m_s=5.0, takeoff_up_m_s=1.5, land_fast_m_s=1.5,
-                        land_slow_m_s=0.7, land_slow_below_m=10.0, rtl_alt_m=15.0)
+LIMITS = GuidanceLimits(
+    cruise_m_s=5.0,
+    takeoff_up_m_s=1.5,
+    land_fast_m_s=1.5,
+    land_slow_m_s=0.7,
+    land_slow_below_m=10.0,
+    rtl_alt_m=15.0,
+)
 
 
 def fly(nav, kin: KinState, seconds: float, home=(0.0, 0.0, 0.0)):

@@ -24,8 +24,7 @@ pytestmark = pytest.mark.timeout(150)
 
 
 @asynccontextmanager
-async def mavsdk_systems(ports: list[int], timeout_s: float = 20.0) -> AsyncIterator[
-        list[System]]:
+async def mavsdk_systems(ports: list[int], timeout_s: float = 20.0) -> AsyncIterator[list[System]]:
     """One Mavsdk with a udpout connection per port; yields the systems sorted by id."""
     mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
@@ -34,8 +33,11 @@ async def mavsdk_systems(ports: list[int], timeout_s: float = 20.0) -> AsyncIter
         deadline = asyncio.get_running_loop().time() + timeout_s
         systems: list[System] = []
         while asyncio.get_running_loop().time() < deadline:
-            systems = [s for s in await mavsdk.get_systems()
-                       if await s.has_autopilot() and await s.is_connected()]
+            systems = [
+                s
+                for s in await mavsdk.get_systems()
+                if await s.has_autopilot() and await s.is_connected()
+            ]
             if len(systems) == len(ports):
                 break
             await asyncio.sleep(0.2)
@@ -46,8 +48,9 @@ async def mavsdk_systems(ports: list[int], timeout_s: float = 20.0) -> AsyncIter
         mavsdk.destroy()
 
 
-async def until(read: Callable[[], Awaitable[object]], ok: Callable[[object], bool],
-                timeout_s: float, what: str) -> object:
+async def until(
+    read: Callable[[], Awaitable[object]], ok: Callable[[object], bool], timeout_s: float, what: str
+) -> object:
     """Poll ``read()`` until ``ok`` holds (MAVSDK getters return the latest telemetry)."""
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout_s
@@ -63,8 +66,12 @@ async def until(read: Callable[[], Awaitable[object]], ok: Callable[[object], bo
 async def fly_mission(system: System) -> None:
     """Connect-health-arm-takeoff-offboard-hold-land, checking each step's effect."""
     tel, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
-    health = await until(tel.health, lambda h: h.is_global_position_ok and h.is_home_position_ok
-                         and h.is_armable, 15, "health ok")
+    health = await until(
+        tel.health,
+        lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
+        15,
+        "health ok",
+    )
     assert health.is_local_position_ok
     home = await until(tel.home, lambda h: not math.isnan(h.latitude_deg), 10, "home")
     assert home.absolute_altitude_m == pytest.approx(488.0, abs=0.01)
@@ -80,15 +87,17 @@ async def fly_mission(system: System) -> None:
     await offboard.set_velocity_ned(VelocityNedYaw(2.0, -1.0, 0.0, 0.0))
     await offboard.start()
     assert await until(tel.flight_mode, lambda m: m == FlightMode.OFFBOARD, 5, "offboard")
-    vel = await until(tel.velocity_ned, lambda v: abs(v.north_m_s - 2.0) < 0.1, 8,
-                      "offboard velocity")
+    vel = await until(
+        tel.velocity_ned, lambda v: abs(v.north_m_s - 2.0) < 0.1, 8, "offboard velocity"
+    )
     assert vel.east_m_s == pytest.approx(-1.0, abs=0.1)
 
     await action.hold()
     await offboard.stop()
     await until(tel.flight_mode, lambda m: m == FlightMode.HOLD, 5, "hold")
-    await until(tel.velocity_ned, lambda v: math.hypot(v.north_m_s, v.east_m_s) < 0.2, 8,
-                "stopped in hold")
+    await until(
+        tel.velocity_ned, lambda v: math.hypot(v.north_m_s, v.east_m_s) < 0.2, 8, "stopped in hold"
+    )
 
     await action.land()
     await until(tel.landed_state, lambda s: s == LandedState.ON_GROUND, 20, "on ground")
@@ -111,8 +120,12 @@ def test_mavsdk_flies_three_vehicles_at_once() -> None:
             async with mavsdk_systems(fleet.ports) as systems:
                 assert [await s.get_system_id() for s in systems] == [1, 2, 3]
                 await asyncio.wait_for(asyncio.gather(*(fly_mission(s) for s in systems)), 120)
-            states = fleet.call(lambda: [(v.ap.armed, v.ap.kin.on_ground, v.ap.kin.pos)
-                                         for v in fleet.server.fleet.vehicles])
+            states = fleet.call(
+                lambda: [
+                    (v.ap.armed, v.ap.kin.on_ground, v.ap.kin.pos)
+                    for v in fleet.server.fleet.vehicles
+                ]
+            )
         for armed, on_ground, pos in states:
             assert not armed and on_ground
             assert pos[0] > 1.0 and pos[1] < -0.4  # each one flew its north-west leg

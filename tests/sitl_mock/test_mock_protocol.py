@@ -21,8 +21,10 @@ from sitl_mock.modes import (
 NAN = math.nan
 GUIDED = float(CopterMode.GUIDED)
 CUSTOM = float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-REFUSED = {Personality.ARDUCOPTER: M.MAV_RESULT_FAILED,
-           Personality.PX4: M.MAV_RESULT_TEMPORARILY_REJECTED}
+REFUSED = {
+    Personality.ARDUCOPTER: M.MAV_RESULT_FAILED,
+    Personality.PX4: M.MAV_RESULT_TEMPORARILY_REJECTED,
+}
 HOLD = px4_custom_mode(Px4MainMode.AUTO, Px4SubMode.LOITER)
 OFFBOARD = px4_custom_mode(Px4MainMode.OFFBOARD)
 
@@ -35,8 +37,10 @@ def airborne(h: Harness, alt: float = 10.0) -> None:
         assert h.result(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == M.MAV_RESULT_ACCEPTED
     else:
         assert h.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-        assert h.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN,
-                        h.ap().origin[2] + alt) == M.MAV_RESULT_ACCEPTED
+        assert (
+            h.result(M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, h.ap().origin[2] + alt)
+            == M.MAV_RESULT_ACCEPTED
+        )
     h.advance(alt / 1.0 + 6.0)
     assert h.ap().kin.altitude_m == pytest.approx(alt, abs=0.35)
 
@@ -121,8 +125,11 @@ def test_repeated_commands_are_safe(harness: Harness) -> None:
         assert harness.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED
     mode = harness.ap().custom_mode
     main, sub = (mode >> 16) & 0xFF, mode >> 24
-    args = (CUSTOM, main, sub) if harness.ap().rules.personality is Personality.PX4 else (
-        CUSTOM, float(mode))
+    args = (
+        (CUSTOM, main, sub)
+        if harness.ap().rules.personality is Personality.PX4
+        else (CUSTOM, float(mode))
+    )
     for _ in range(3):
         assert harness.result(M.MAV_CMD_DO_SET_MODE, *args) == M.MAV_RESULT_ACCEPTED
     assert harness.ap().custom_mode == mode
@@ -135,8 +142,9 @@ def test_unknown_command_is_unsupported_and_counted(harness: Harness) -> None:
 
 
 def test_commands_are_filtered_by_target_system_and_component(harness: Harness) -> None:
-    msg = M.MAVLink_command_long_message(7, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0,
-                                         0, 0)
+    msg = M.MAVLink_command_long_message(
+        7, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+    )
     assert harness.send(msg) == []  # other system: silently ignored
     msg.target_system, msg.target_component = 1, 154  # a camera, not the autopilot
     assert harness.send(msg) == []
@@ -153,8 +161,7 @@ def test_px4_takeoff_with_nan_params_uses_mis_takeoff_alt() -> None:
     assert h.result(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
     assert h.result(M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 7) == M.MAV_RESULT_ACCEPTED
     h.advance(1.0)
-    assert h.last("HEARTBEAT").custom_mode == px4_custom_mode(Px4MainMode.AUTO,
-                                                              Px4SubMode.TAKEOFF)
+    assert h.last("HEARTBEAT").custom_mode == px4_custom_mode(Px4MainMode.AUTO, Px4SubMode.TAKEOFF)
     h.advance(8.0)
     assert ap.kin.altitude_m == pytest.approx(4.0, abs=0.1)
     assert ap.custom_mode == HOLD
@@ -280,8 +287,11 @@ def test_position_targets_local_and_offset(harness: Harness) -> None:
     h, ap = harness, harness.ap()
 
     def target(frame: int, x: float, y: float, z: float) -> None:
-        h.send(M.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, frame, POSITION_ONLY_MASK, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0))
+        h.send(
+            M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, frame, POSITION_ONLY_MASK, x, y, z, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
 
     h.advance(15.0, every=lambda: target(M.MAV_FRAME_LOCAL_NED, 20.0, -10.0, -8.0))
     assert ap.kin.pos == pytest.approx((20.0, -10.0, -8.0), abs=0.2)
@@ -297,9 +307,26 @@ def test_global_int_setpoint_goes_to_the_geodetic_target(harness: Harness) -> No
     mask = POSITION_ONLY_MASK
 
     def send() -> None:
-        harness.send(M.MAVLink_set_position_target_global_int_message(
-            0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, int((lat + 2e-4) * 1e7),
-            int(lon * 1e7), 12.0, 0, 0, 0, 0, 0, 0, 0, 0))
+        harness.send(
+            M.MAVLink_set_position_target_global_int_message(
+                0,
+                1,
+                1,
+                M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mask,
+                int((lat + 2e-4) * 1e7),
+                int(lon * 1e7),
+                12.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
 
     harness.advance(20.0, every=send)
     assert ap.kin.pos[0] == pytest.approx(22.26, abs=0.3)  # 2e-4 deg of latitude ~ 22.3 m
@@ -322,9 +349,20 @@ def test_do_reposition_command_int_flies_to_the_point(harness: Harness) -> None:
     ap = harness.ap()
     lat, lon, _ = ap.origin
     msg = M.MAVLink_command_int_message(
-        1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0, -1,
-        M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, NAN, int(lat * 1e7), int((lon + 3e-4) * 1e7),
-        8.0)
+        1,
+        1,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        M.MAV_CMD_DO_REPOSITION,
+        0,
+        0,
+        -1,
+        M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE,
+        0,
+        NAN,
+        int(lat * 1e7),
+        int((lon + 3e-4) * 1e7),
+        8.0,
+    )
     ack = next(r for r in harness.send(msg) if r.get_type() == "COMMAND_ACK")
     assert ack.result == M.MAV_RESULT_ACCEPTED
     harness.advance(25.0)
@@ -343,17 +381,27 @@ def test_message_interval_changes_the_stream_rate(harness: Harness) -> None:
     harness.advance(2.0)
     assert not any(m.get_type() == "GLOBAL_POSITION_INT" for m in harness.telemetry[0])
     assert harness.result(M.MAV_CMD_SET_MESSAGE_INTERVAL, 99999, 1000) == M.MAV_RESULT_DENIED
-    replies = harness.send(M.MAVLink_command_long_message(
-        1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, gpi, 0, 0, 0, 0, 0, 0))
+    replies = harness.send(
+        M.MAVLink_command_long_message(
+            1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, gpi, 0, 0, 0, 0, 0, 0
+        )
+    )
     assert [r.interval_us for r in replies if r.get_type() == "MESSAGE_INTERVAL"] == [-1]
 
 
-@pytest.mark.parametrize("msg_id,msg_type", [
-    (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, "AUTOPILOT_VERSION"),
-    (M.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION")])
+@pytest.mark.parametrize(
+    "msg_id,msg_type",
+    [
+        (M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, "AUTOPILOT_VERSION"),
+        (M.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION"),
+    ],
+)
 def test_request_message(harness: Harness, msg_id: int, msg_type: str) -> None:
-    replies = harness.send(M.MAVLink_command_long_message(
-        1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, NAN, NAN, NAN, NAN, NAN, NAN))
+    replies = harness.send(
+        M.MAVLink_command_long_message(
+            1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, NAN, NAN, NAN, NAN, NAN, NAN
+        )
+    )
     assert [r.get_type() for r in replies][:2] == ["COMMAND_ACK", msg_type]
     assert replies[0].result == M.MAV_RESULT_ACCEPTED
     if msg_type == "HOME_POSITION":
@@ -361,9 +409,11 @@ def test_request_message(harness: Harness, msg_id: int, msg_type: str) -> None:
         assert home.latitude == round(harness.ap().origin[0] * 1e7)
         assert home.altitude == round(harness.ap().origin[2] * 1000)
     else:
-        encoding = (M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-                    if harness.ap().rules.personality is Personality.PX4
-                    else M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+        encoding = (
+            M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            if harness.ap().rules.personality is Personality.PX4
+            else M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+        )
         assert replies[1].capabilities & encoding
         assert replies[1].capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 

@@ -50,9 +50,9 @@ def command(conn, cmd: int, *params: float, sysid: int = 1, tries: int = 3) -> i
 
 
 def velocity(conn, vn: float, ve: float, vd: float, sysid: int = 1) -> None:
-    conn.mav.set_position_target_local_ned_send(0, sysid, 1, M.MAV_FRAME_LOCAL_NED,
-                                                VELOCITY_ONLY_MASK, 0, 0, 0, vn, ve, vd, 0, 0,
-                                                0, 0, 0)
+    conn.mav.set_position_target_local_ned_send(
+        0, sysid, 1, M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0
+    )
 
 
 def wait_for(conn, predicate, msg_type: str, timeout: float, every=None):
@@ -95,8 +95,9 @@ def take_off(conn, personality: Personality, alt: float) -> None:
 
 
 def displacement_ned(a, b) -> tuple[float, float]:
-    n, e, _ = pymap3d.geodetic2ned(b.lat * 1e-7, b.lon * 1e-7, b.alt * 1e-3,
-                                   a.lat * 1e-7, a.lon * 1e-7, a.alt * 1e-3)
+    n, e, _ = pymap3d.geodetic2ned(
+        b.lat * 1e-7, b.lon * 1e-7, b.alt * 1e-3, a.lat * 1e-7, a.lon * 1e-7, a.alt * 1e-3
+    )
     return float(n), float(e)
 
 
@@ -121,14 +122,14 @@ def test_pymavlink_flight_moves_as_commanded(personality: Personality) -> None:
         assert end.relative_alt == pytest.approx(5000, abs=300)
         hb = streamed["HEARTBEAT"][-1]
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
-        assert hb.custom_mode == (CopterMode.GUIDED if personality is Personality.ARDUCOPTER
-                                  else OFFBOARD)
+        assert hb.custom_mode == (
+            CopterMode.GUIDED if personality is Personality.ARDUCOPTER else OFFBOARD
+        )
         assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) != 0  # refused in the air
 
 
 def test_copter_guided_velocity_timeout_over_udp() -> None:
-    with running_fleet(Personality.ARDUCOPTER) as fleet, \
-            pymavlink_client(fleet.ports[0]) as conn:
+    with running_fleet(Personality.ARDUCOPTER) as fleet, pymavlink_client(fleet.ports[0]) as conn:
         hello(conn)
         take_off(conn, Personality.ARDUCOPTER, 4.0)
         stream_for(conn, 2.0, 3.0, 0.0)
@@ -199,22 +200,28 @@ def test_link_faults_kill_revive_loss_and_latency() -> None:
         fleet.call(faults.set_packet_loss, 0, 0.0)
         fleet.call(faults.set_latency, 0, 0.3)
         t0 = time.monotonic()
-        conn.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
-                                   M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+        conn.mav.command_long_send(
+            1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+        )
         wait_for(conn, lambda m: m.command == M.MAV_CMD_REQUEST_MESSAGE, "COMMAND_ACK", 5)
         assert time.monotonic() - t0 >= 0.55  # 0.3 s each way
 
 
 def test_gps_loss_fault_refuses_arming_over_udp() -> None:
-    with running_fleet(Personality.ARDUCOPTER) as fleet, \
-            pymavlink_client(fleet.ports[0]) as conn:
+    with running_fleet(Personality.ARDUCOPTER) as fleet, pymavlink_client(fleet.ports[0]) as conn:
         hello(conn)
         assert command(conn, M.MAV_CMD_DO_SET_MODE, CUSTOM, CopterMode.GUIDED) == 0
         fleet.call(fleet.server.faults.gps_loss, 0)
         assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-        text = wait_for(conn, lambda m: "Arming denied" in m.text, "STATUSTEXT", 3,
-                        every=lambda: conn.mav.command_long_send(
-                            1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+        text = wait_for(
+            conn,
+            lambda m: "Arming denied" in m.text,
+            "STATUSTEXT",
+            3,
+            every=lambda: conn.mav.command_long_send(
+                1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+            ),
+        )
         assert "fix" in text.text
 
 
@@ -222,9 +229,14 @@ def test_garbage_datagrams_do_not_stop_the_mock() -> None:
     with running_fleet(Personality.PX4) as fleet, pymavlink_client(fleet.ports[0]) as conn:
         hello(conn)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
-            for payload in (b"", b"\x00" * 300, b"\xfd" * 64, bytes(range(256)),
-                            b"\xfd\x09\x00\x00\x00\xff\xbe\x00\x00\x00garbage",
-                            b"\xfe\x09\x00\xff\xbe\x00" + b"\x01" * 11):
+            for payload in (
+                b"",
+                b"\x00" * 300,
+                b"\xfd" * 64,
+                bytes(range(256)),
+                b"\xfd\x09\x00\x00\x00\xff\xbe\x00\x00\x00garbage",
+                b"\xfe\x09\x00\xff\xbe\x00" + b"\x01" * 11,
+            ):
                 raw.sendto(payload, ("127.0.0.1", fleet.ports[0]))
         hello(conn)  # the client is the latest peer again
         assert command(conn, 31999) == M.MAV_RESULT_UNSUPPORTED

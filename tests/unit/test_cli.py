@@ -87,6 +87,25 @@ def test_user_errors_are_one_line_with_exit_code_2(args, needle):
     assert "Traceback" not in result.output
 
 
+def test_simulate_refuses_batches_that_cannot_fit_and_unwritable_plots():
+    result = CliRunner().invoke(cli, ["simulate", *SHORT, "--set", "uav.count=100000000"])
+    assert result.exit_code == 2 and "GiB" in result.output
+    result = CliRunner().invoke(
+        cli, ["simulate", *SHORT, "--seeds", "1", "--plot", "/proc/no/run.png"]
+    )
+    assert result.exit_code == 2 and "--plot /proc/no/run.png: cannot" in result.output
+
+
+def test_experiment_checks_every_sweep_point_before_running(tmp_path):
+    # dT_max sweeps from 10 s: a dT_min of 15 s makes those points invalid
+    result = CliRunner().invoke(
+        cli, ["experiment", *SHORT, "--set", "events.dt_min_s=15", "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 2
+    assert "events.dt_max_s = 10: events.dt_min_s: must not exceed dt_max_s" in result.output
+    assert not list(tmp_path.iterdir())  # nothing half-done
+
+
 def test_experiment_writes_csv_and_png(tmp_path, monkeypatch):
     from swarmctl.sim import experiment
     from swarmctl.sim.experiment import Sweep

@@ -56,6 +56,10 @@ def write(tmp_path: Path, mutate) -> Path:
         ),
         (lambda r: r["vf"].update(relocate_speed_m_s=9), "vf.relocate_speed_m_s: must not exceed"),
         (lambda r: r.update(extra={}), "extra: unknown key"),
+        (lambda r: r["vf"].update(eta_r=float("inf")), "vf.eta_r: must be a finite number"),
+        (lambda r: r["sim"].update(dt_s=2000), "sim.dt_s: must not exceed sim.duration_s"),
+        (lambda r: r["sim"].update(dt_s=6), "sim.dt_s: must not exceed events.dt_min_s"),
+        (lambda r: r["uav"].update(comm_range_m=0.001), "field.x_size_m: the field spans"),
     ],
 )
 def test_bad_values_are_named_with_file_and_key(tmp_path, mutate, expected):
@@ -74,6 +78,14 @@ def test_unreadable_and_malformed_files(tmp_path):
     broken.write_text("uav: [1, 2\n")
     with pytest.raises(ConfigError, match="invalid YAML at line"):
         load_config(broken)
+    twice = tmp_path / "twice.yaml"
+    twice.write_text("seed: 0\nseed: 1\n")
+    with pytest.raises(ConfigError, match="line 2: duplicate key 'seed'"):
+        load_config(twice)
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        load_config(binary)
     listy = tmp_path / "list.yaml"
     listy.write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match="mapping of sections"):
@@ -84,6 +96,7 @@ def test_overrides_replace_any_key_and_are_validated():
     cfg = load_config(PAPER_YAML, parse_overrides(["uav.count=80", "vf.circle_phase=free"]))
     assert cfg.uav.count == 80 and not cfg.vf_params().phase_locked
     assert cfg.with_overrides({"uav.speed_m_s": 25}).uav.speed_m_s == 25
+    assert parse_overrides(["uav.speed_m_s=1e1"]) == {"uav.speed_m_s": 10.0}  # YAML 1.1 gap
     with pytest.raises(ConfigError, match=r"\(with --set\): uav\.cont: unknown key"):
         load_config(PAPER_YAML, parse_overrides(["uav.cont=3"]))
     with pytest.raises(ConfigError, match="expected key=value"):

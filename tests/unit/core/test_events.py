@@ -130,8 +130,16 @@ class ScriptedRng:
 
 def test_eqs_13_to_15_by_hand():
     xi_start, xi_period, xi_place = [0.25, 0.9], [0.0, 1.0], [[0.1, 0.8], [0.5, 0.5]]
-    ev = generate_events(ScriptedRng(xi_start, xi_period, xi_place), EventModel.STATIC, 2,
-                         1000.0, BOX, 5.0, 30.0, 1.0)
+    ev = generate_events(
+        ScriptedRng(xi_start, xi_period, xi_place),
+        EventModel.STATIC,
+        2,
+        1000.0,
+        BOX,
+        5.0,
+        30.0,
+        1.0,
+    )
     np.testing.assert_allclose(ev.start, [250.0, 900.0])  # T_sim * xi
     np.testing.assert_allclose(ev.period, [30.0, 5.0 + math.exp(-1.0) * 25.0])
     np.testing.assert_allclose(ev.origin, [[150.0, 1200.0], [750.0, 750.0]])

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from swarmctl.core.forces import cohesion_value
-from swarmctl.core.motion import clip_to_box, local_step_length, root_step, vf_motion
+from swarmctl.core.motion import clip_to_box, force_step_length, root_step, vf_motion
 from swarmctl.core.network import neighbour_csr
 from swarmctl.core.params import FieldBox
 from swarmctl.core.step import vf_step
@@ -40,10 +40,13 @@ def move(
     )
 
 
-def test_local_step_length_is_eq10():
-    assert local_step_length(0.0, 15.0, 1.0) == 0.0
-    assert local_step_length(1.0, 15.0, 1.0) == pytest.approx(7.5 * math.exp(-1.0))
-    assert local_step_length(1e9, 15.0, 1.0) == pytest.approx(7.5)
+def test_force_step_length_is_eq10_with_the_optional_cap():
+    assert force_step_length(0.0, 7.5, 0.0, False) == 0.0
+    assert force_step_length(1.0, 7.5, 0.0, False) == pytest.approx(7.5 * math.exp(-1.0))
+    assert force_step_length(1e9, 7.5, 0.0, False) == pytest.approx(7.5)
+    assert force_step_length(2.0, 7.5, 1.0, True) == pytest.approx(2.0)  # |F| / stiffness
+    assert force_step_length(0.5, 7.5, 0.1, True) == pytest.approx(7.5 * math.exp(-2.0))
+    assert force_step_length(float("nan"), 7.5, 1.0, True) == 0.0
 
 
 def test_monitor_moves_by_eqs_11_and_12():
@@ -93,6 +96,20 @@ def test_damping_caps_the_step_at_the_linearised_distance_to_equilibrium():
     np.testing.assert_allclose(centre[0], [92.0, 100.0])
 
 
+@given(
+    arrays(np.float64, (20, 2), elements=st.floats(0, 1500)),
+    arrays(np.float64, (20, 2), elements=st.floats(-3000, 4500)),
+    st.floats(0, 700),
+)
+def test_geofence_projection_never_lengthens_a_step_from_inside(start, end, margin):
+    inner = FieldBox(margin, margin, 1500 - margin, 1500 - margin)
+    start = clip_to_box(start, inner)  # a point inside the (shrunk) fence
+    clipped = clip_to_box(end, BOX, margin)
+    assert (
+        np.linalg.norm(clipped - start, axis=1) <= np.linalg.norm(end - start, axis=1) + 1e-9
+    ).all()
+
+
 def test_geofence_clips_and_never_lengthens_a_step():
     pts = np.array([[-5.0, 10.0], [1600.0, 1600.0], [700.0, 700.0]])
     np.testing.assert_allclose(clip_to_box(pts, BOX), [[0, 10], [1500, 1500], [700, 700]])
@@ -101,17 +118,27 @@ def test_geofence_clips_and_never_lengthens_a_step():
     np.testing.assert_allclose(clip_to_box(pts, tiny, margin=40.0), np.full((3, 2), 25.0))
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80)
 @given(
     st.integers(2, 40),
     st.floats(0, 1000),
-    st.booleans(),
+    st.tuples(st.booleans(), st.booleans(), st.booleans()),
     st.floats(0.5, 30),
+    st.floats(0.2, 5),
     arrays(np.float64, (40, 2), elements=st.floats(0, 1500)),
     arrays(np.float64, (40, 2), elements=st.floats(-60, 60)),
 )
-def test_no_node_moves_more_than_s_max_dt_per_period(n, t, locked, s_max, base, offset):
-    params = P._replace(s_max=s_max, s_uav=s_max, phase_locked=locked, relocate_speed=s_max / 2)
+def test_no_node_moves_more_than_s_max_dt_per_period(n, t, flags, s_max, dt, base, offset):
+    locked, damped, follow = flags
+    params = P._replace(
+        s_max=s_max,
+        s_uav=s_max,
+        phase_locked=locked,
+        relocate_speed=s_max / 2,
+        damped=damped,
+        follow_root=follow,
+        dt=dt,
+    )
     ids = np.arange(n)
     centre = base[:n].copy()
     centre[n // 2] = centre[0]  # include coincident centres

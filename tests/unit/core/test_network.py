@@ -51,13 +51,29 @@ def test_neighbour_csr_matches_brute_force(n, n_keys, seed, radius):
     assert got == brute_force(pos, key, alive, ids, radius, n_rows)
 
 
-def test_neighbour_csr_rejects_bad_input():
-    pos = np.zeros((2, 2))
-    args = (np.zeros(2, np.int64), np.ones(2, bool), np.arange(2))
+def test_neighbour_csr_rejects_bad_radius_and_ignores_absent_rows():
+    args = (np.zeros(3, np.int64), np.ones(3, bool), np.arange(3))
     with pytest.raises(ValueError, match="radius"):
-        neighbour_csr(pos, *args, 0.0, 2)
-    with pytest.raises(ValueError, match="finite"):
-        neighbour_csr(np.array([[0.0, np.nan], [1.0, 1.0]]), *args, 10.0, 2)
+        neighbour_csr(np.zeros((3, 2)), *args, 0.0, 3)
+    # a NaN or absurdly far position is no neighbour and does not break the others
+    for bad in (np.nan, 1e22, np.inf):
+        pos = np.array([[0.0, 0.0], [bad, 1.0], [50.0, 0.0]])
+        ptr, idx = neighbour_csr(pos, *args, 100.0, 3)
+        assert [idx[ptr[i] : ptr[i + 1]].tolist() for i in range(3)] == [[2], [], [0]]
+    far = np.array([[0.0, 0.0], [1e9 * 200, 0.0], [-1e9 * 200, 0.0]])  # beyond 2^20 cells
+    ptr, idx = neighbour_csr(far, *args, 200.0, 3)
+    assert idx.size == 0
+
+
+def test_dense_neighbour_lists_are_sorted_by_id_too():
+    rng = np.random.default_rng(5)
+    n = 300
+    pos = rng.uniform(0, 50, (n, 2))  # everybody hears everybody
+    ids = rng.permutation(n)
+    ptr, idx = neighbour_csr(pos, np.zeros(n, np.int64), np.ones(n, bool), ids, 200.0, n)
+    assert (np.diff(ptr) == n - 1).all()
+    for i in range(n):
+        assert (np.diff(ids[idx[ptr[i] : ptr[i + 1]]]) > 0).all()
 
 
 def line_graph(n, spacing=150.0):

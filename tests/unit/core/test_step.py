@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -75,3 +77,74 @@ def test_node_step_equals_batch_row(paper, mid_flight, locked):
     assert len(set(s.channel.tolist())) == 2 and np.isfinite(root_target).any()
     assert (np.linalg.norm(batch.f_formation, axis=1) > 0).sum() > 40
     assert (np.linalg.norm(batch.f_cohesion, axis=1) > 0).sum() > 40
+
+
+def test_batch_step_is_what_the_simulator_flies(paper, mid_flight):
+    """The hand-built batch call above is exactly the simulator's VF stepper."""
+    params = paper.vf_params()
+    s = copy.deepcopy(mid_flight.swarm)
+    root_centre, root_target = s.root_view()
+    cohesion = cohesion_value(s.centre, root_centre, s.is_root, params.c_max, params.d_max)
+    ptr, idx = neighbour_csr(s.pos, s.key(), s.alive, s.ids, paper.uav.comm_range_m, len(s.ids))
+    batch = vf_step(
+        s.pos,
+        s.centre,
+        cohesion,
+        root_centre,
+        root_target,
+        s.is_root,
+        s.ids,
+        ptr,
+        idx,
+        mid_flight.t,
+        params,
+        paper.field_box(),
+    )
+    dead_before = s.pos[~s.alive].copy()
+    mid_flight.stepper.step(s, mid_flight.t)
+    assert np.array_equal(s.pos[s.alive], batch.pos[s.alive])
+    assert np.array_equal(s.centre[s.alive], batch.centre[s.alive])
+    assert np.array_equal(s.pos[~s.alive], dead_before)  # a silent drone stays where it was
+
+
+def test_untrustworthy_rows_change_nothing(paper, mid_flight):
+    """Echoes of itself, repeated ids, NaN records and dead rows are ignored."""
+    params, s, t = paper.vf_params(), mid_flight.swarm, mid_flight.t
+    root_centre, root_target = s.root_view()
+    cohesion = cohesion_value(s.centre, root_centre, s.is_root, params.c_max, params.d_max)
+    i = 5
+    clean = np.concatenate([[i], np.flatnonzero(np.arange(len(s.ids)) != i)])
+    args = (
+        bool(s.is_root[i]),
+        root_centre[i],
+        root_target[i],
+        t,
+        params,
+        paper.field_box(),
+        paper.uav.comm_range_m,
+    )
+
+    def step(rows, pos, centre, coh, alive):
+        return node_step(s.ids[rows], pos, centre, s.channel[rows], coh, alive, *args)
+
+    ref = step(clean, s.pos[clean], s.centre[clean], cohesion[clean], s.alive[clean])
+    neighbour = int(idx_of_neighbour(s, i, paper.uav.comm_range_m))
+    junk = np.array([i, neighbour, neighbour])  # echo of itself, twice the same neighbour
+    rows = np.concatenate([clean, junk])
+    pos = np.concatenate([s.pos[clean], s.pos[junk] + [[0.0, 1.0], [3.0, 0.0], [np.nan, 0.0]]])
+    centre = np.concatenate([s.centre[clean], s.centre[junk] + 1.0])
+    coh = np.concatenate([cohesion[clean], [np.nan, 0.0, 1.0]])
+    alive = np.concatenate([s.alive[clean], [True, True, True]])
+    got = step(rows, pos, centre, coh, alive)
+    for field in ref._fields:
+        assert np.array_equal(getattr(got, field), getattr(ref, field)), field
+    with pytest.raises(ValueError, match="own position"):
+        bad = s.pos[clean].copy()
+        bad[0, 0] = np.nan
+        step(clean, bad, s.centre[clean], cohesion[clean], s.alive[clean])
+
+
+def idx_of_neighbour(swarm, i, r_comm):
+    ptr, idx = neighbour_csr(swarm.pos, swarm.key(), swarm.alive, swarm.ids, r_comm, len(swarm.ids))
+    assert ptr[i + 1] > ptr[i]
+    return idx[ptr[i]]

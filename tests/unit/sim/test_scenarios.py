@@ -53,22 +53,22 @@ def test_relocated_members_gather_around_the_new_root_centre(story):
     # root moves the full 500 m; the members' centroid ends no farther from the root than
     # before plus 25 m (follow_root carries the lattice, cohesion keeps re-centring it),
     # and no member ends farther from the root than 110% of the farthest one before.
+    root = story.root_id
     for w in SEEDS:
         before, after = story.formed[w], story.relocated[w]
-        assert np.allclose(after[0] - before[0], [500.0, 0.0])
-        offset_before = np.linalg.norm(before[1:].mean(axis=0) - before[0])
-        offset_after = np.linalg.norm(after[1:].mean(axis=0) - after[0])
+        assert np.allclose(after[root] - before[root], [500.0, 0.0])
+        offset_before, offset_after = story.root_offset(before), story.root_offset(after)
         assert offset_after <= offset_before + 25.0, (w, offset_before, offset_after)
-        reach_before = np.linalg.norm(before - before[0], axis=1).max()
-        reach_after = np.linalg.norm(after - after[0], axis=1).max()
+        reach_before, reach_after = story.reach(before), story.reach(after)
         assert reach_after <= 1.1 * reach_before, (w, reach_before, reach_after)
 
 
 def test_split_selects_30_plus_20_and_the_new_root_reaches_the_area(story):
     for w in SEEDS:
         plan, channel = story.plans[w], story.split_channels[w]
-        assert len(plan.members) == 20 and 0 not in plan.members
-        assert (channel == plan.new_root).sum() == 20 and (channel == 0).sum() == 30
+        root = story.root_id
+        assert len(plan.members) == 20 and root not in plan.members
+        assert (channel == plan.new_root).sum() == 20 and (channel == root).sum() == 30
         new_root_centre = story.split_centres[w][plan.new_root]
         assert np.linalg.norm(new_root_centre - np.array(story.areas[w])) < 1e-6
 
@@ -87,8 +87,10 @@ def test_merge_makes_one_connected_network_again(story, paper):
     sim, conn = story.sim, story.merge_connected
     for w in SEEDS:
         rows = sim.swarm.rows_of(w)
-        assert (sim.swarm.channel[rows] == 0).all()
-        assert sim.swarm.is_root[rows].sum() == 1 and sim.swarm.is_root[rows][0]
+        assert (sim.swarm.channel[rows] == story.root_id).all()
+        assert sim.swarm.is_root[rows].sum() == 1 and sim.swarm.is_root[rows][story.root_id]
+        targets = sim.swarm.target[rows]
+        assert np.isnan(np.delete(targets, story.root_id, axis=0)).all()  # no stale targets
         first = int(np.argmax(conn[:, w]))
         assert conn[:, w].any() and first <= 300, (w, first)
         assert conn[first:, w].all()  # and it stays connected
@@ -125,6 +127,7 @@ def test_same_seed_same_numbers_alone_or_in_a_batch(paper):
         batch.run(120)
         again = Simulation(paper, algorithm, [3])
         again.run(120)
-        assert np.array_equal(alone.tracks[: alone.k + 1, 0], batch.tracks[: batch.k + 1, 1])
-        assert np.array_equal(alone.tracks, again.tracks, equal_nan=True)
+        assert alone.tracks.shape == (121, 1, 50, 2)
+        assert np.array_equal(alone.tracks[:, 0], batch.tracks[:, 1])
+        assert np.array_equal(alone.tracks, again.tracks)
         assert not np.array_equal(batch.tracks[:, 0], batch.tracks[:, 2])
