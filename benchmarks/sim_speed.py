@@ -58,7 +58,7 @@ def timed(fn, repeat: int) -> float:
 
 def paper_runs() -> None:
     one = timed(lambda: simulate(PAPER, "vf", EventModel.STATIC, [0]), 5)
-    batch = timed(lambda: simulate(PAPER, "vf", EventModel.STATIC, list(range(20))), 3)
+    batch = timed(lambda: simulate(PAPER, "vf", EventModel.STATIC, list(range(20))), 7)
     print("| paper run (50 UAVs, 1000 s, VF, static events) | wall |")
     print("|---|---|")
     print(f"| 1 seed alone | {one:.3f} s |")
