@@ -64,8 +64,21 @@ async def until(
 
 
 async def fly_mission(system: System) -> None:
-    """Connect-health-arm-takeoff-offboard-hold-land, checking each step's effect."""
-    tel, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+    """Connect-health-arm-takeoff-offboard-hold-land, checking each step's effect.
+
+    The plugins are destroyed explicitly, here, before their Mavsdk instance: left to the
+    garbage collector, a plugin's ``__del__`` can run later on an executor thread, after
+    ``Mavsdk.destroy()``, and the native library then aborts the whole process.
+    """
+    plugins = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+    try:
+        await _fly(*plugins)
+    finally:
+        for plugin in plugins:
+            plugin.destroy()
+
+
+async def _fly(tel: TelemetryAsync, action: ActionAsync, offboard: OffboardAsync) -> None:
     health = await until(
         tel.health,
         lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
