@@ -19,6 +19,7 @@ Usage: python benchmarks/mock_fleet.py [--duration 25] [--sizes 100,150,200,255]
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -193,15 +194,13 @@ def idle_loop_lag(seconds: float = 8.0) -> tuple[float, float]:
 
 def machine() -> str:
     model = platform.processor() or "unknown CPU"
-    try:
+    with contextlib.suppress(OSError, subprocess.CalledProcessError, StopIteration):
         out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
         model = next(
             line.split(":", 1)[1].strip()
             for line in out.splitlines()
             if line.startswith("Model name")
         )
-    except (OSError, subprocess.CalledProcessError, StopIteration):
-        pass
     return f"{model}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}"
 
 

@@ -9,6 +9,7 @@ clock after the numba kernels are compiled (a first, untimed call warms them up)
 from __future__ import annotations
 
 import argparse
+import contextlib
 import platform
 import statistics
 import subprocess
@@ -31,13 +32,11 @@ PAPER = load_config(REPO / "configs" / "paper.yaml")
 
 def machine() -> str:
     model = "unknown CPU"
-    try:
+    with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
                 model = line.split(":", 1)[1].strip()
                 break
-    except OSError:
-        pass
     import os
 
     return (

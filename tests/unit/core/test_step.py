@@ -26,16 +26,13 @@ def mid_flight(paper):
     return sim
 
 
-@pytest.mark.parametrize("locked", [True, False])
-def test_node_step_equals_batch_row(paper, mid_flight, locked):
-    params = paper.vf_params()._replace(phase_locked=locked)
-    s = mid_flight.swarm
-    t = mid_flight.t
-    key, r_comm, box = s.key(), paper.uav.comm_range_m, paper.field_box()
+def batch_step(paper, sim, params):
+    """The whole swarm's step, built by hand from the core functions."""
+    s = sim.swarm
     root_centre, root_target = s.root_view()
     cohesion = cohesion_value(s.centre, root_centre, s.is_root, params.c_max, params.d_max)
-    ptr, idx = neighbour_csr(s.pos, key, s.alive, s.ids, r_comm, len(s.ids))
-    batch = vf_step(
+    ptr, idx = neighbour_csr(s.pos, s.key(), s.alive, s.ids, paper.uav.comm_range_m, len(s.ids))
+    step = vf_step(
         s.pos,
         s.centre,
         cohesion,
@@ -45,10 +42,18 @@ def test_node_step_equals_batch_row(paper, mid_flight, locked):
         s.ids,
         ptr,
         idx,
-        t,
+        sim.t,
         params,
-        box,
+        paper.field_box(),
     )
+    return step, cohesion, root_centre, root_target
+
+
+@pytest.mark.parametrize("locked", [True, False])
+def test_node_step_equals_batch_row(paper, mid_flight, locked):
+    params = paper.vf_params()._replace(phase_locked=locked)
+    s, t = mid_flight.swarm, mid_flight.t
+    batch, cohesion, root_centre, root_target = batch_step(paper, mid_flight, params)
     rng = np.random.default_rng(0)
     checked = 0
     for i in np.flatnonzero(s.alive):
@@ -66,8 +71,8 @@ def test_node_step_equals_batch_row(paper, mid_flight, locked):
             root_target[i],
             t,
             params,
-            box,
-            r_comm,
+            paper.field_box(),
+            paper.uav.comm_range_m,
         )
         for field in mine._fields:
             assert np.array_equal(getattr(mine, field)[0], getattr(batch, field)[i]), (i, field)
@@ -81,25 +86,8 @@ def test_node_step_equals_batch_row(paper, mid_flight, locked):
 
 def test_batch_step_is_what_the_simulator_flies(paper, mid_flight):
     """The hand-built batch call above is exactly the simulator's VF stepper."""
-    params = paper.vf_params()
+    batch, *_ = batch_step(paper, mid_flight, paper.vf_params())
     s = copy.deepcopy(mid_flight.swarm)
-    root_centre, root_target = s.root_view()
-    cohesion = cohesion_value(s.centre, root_centre, s.is_root, params.c_max, params.d_max)
-    ptr, idx = neighbour_csr(s.pos, s.key(), s.alive, s.ids, paper.uav.comm_range_m, len(s.ids))
-    batch = vf_step(
-        s.pos,
-        s.centre,
-        cohesion,
-        root_centre,
-        root_target,
-        s.is_root,
-        s.ids,
-        ptr,
-        idx,
-        mid_flight.t,
-        params,
-        paper.field_box(),
-    )
     dead_before = s.pos[~s.alive].copy()
     mid_flight.stepper.step(s, mid_flight.t)
     assert np.array_equal(s.pos[s.alive], batch.pos[s.alive])
