@@ -1,0 +1,173 @@
+"""An in-memory vehicle behind the ``VehicleLink`` interface, for unit tests of its users.
+
+``fake:`` or ``fake:home=E,N&deny=arm,takeoff&silent=1&manual=1``: home in the swarm
+frame (metres), operations to refuse (CommandDenied), ``silent`` for a vehicle that never
+sends a heartbeat (NoHeartbeat), and ``manual`` for a vehicle that only moves when the
+test calls ``step(dt_s)`` (otherwise its own task steps it in real time after
+``connect``). It flies the guarded setpoint exactly (no lag) and climbs at max_climb_m_s.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import AsyncIterator
+from urllib.parse import parse_qs
+
+from swarmctl.geo import Enu
+from swarmctl.vehicle.link import Broadcast, Clock, SetpointGuard
+from swarmctl.vehicle.types import (
+    Autopilot,
+    CommandDenied,
+    CommandTimeout,
+    FlightMode,
+    LandedState,
+    LinkSettings,
+    NoHeartbeat,
+    Telemetry,
+)
+
+
+class FakeLink:
+    def __init__(self, url: str, settings: LinkSettings, clock: Clock) -> None:
+        options = {k: v[-1] for k, v in parse_qs(url.partition(":")[2]).items()}
+        east, north = (float(v) for v in options.get("home", "0,0").split(","))
+        self._deny = set(filter(None, options.get("deny", "").split(",")))
+        self._silent = options.get("silent", "0") not in ("0", "")
+        self._manual = options.get("manual", "0") not in ("0", "")
+        self._settings, self._clock = settings, clock
+        self._guard = SetpointGuard(settings, clock)
+        self._broadcast = Broadcast()
+        self.position = Enu(east, north, 0.0)
+        self._home = self.position
+        self.mode, self.armed, self._connected = FlightMode.HOLD, False, False
+        self._climb_to: float | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._latest: Telemetry | None = None
+
+    autopilot = Autopilot.OTHER
+    system_id = 1
+
+    @property
+    def latest(self) -> Telemetry | None:
+        return self._latest
+
+    @property
+    def healthy(self) -> bool:
+        return self._connected
+
+    def _refuse(self, operation: str) -> None:
+        if not self._connected:
+            raise CommandTimeout(f"{operation}: not connected")
+        if operation in self._deny:
+            raise CommandDenied(operation, "DENIED", "fake vehicle told to refuse")
+
+    async def connect(self, timeout_s: float) -> None:
+        if self._silent:
+            await asyncio.sleep(timeout_s)
+            raise NoHeartbeat(f"no heartbeat within {timeout_s:g} s")
+        self._connected = True
+        if not self._manual:
+            self._task = asyncio.create_task(self._run())
+        self.step(0.0)
+
+    async def wait_ready(self, timeout_s: float) -> None:
+        self._refuse("wait_ready")
+
+    async def set_guided(self) -> None:
+        self._refuse("set_guided")
+        self.mode = FlightMode.GUIDED
+
+    async def arm(self) -> None:
+        self._refuse("arm")
+        self.armed = True
+
+    async def takeoff(self, altitude_m: float) -> None:
+        self._refuse("takeoff")
+        if not self.armed:
+            raise CommandDenied("takeoff", "DENIED", "not armed")
+        self._climb_to = altitude_m
+        deadline = self._clock() + self._settings.takeoff_timeout_s
+        while self.position.up_m < altitude_m - self._settings.altitude_tolerance_m:
+            if self._clock() > deadline:
+                raise CommandTimeout(f"takeoff to {altitude_m:g} m")
+            await asyncio.sleep(0.02)
+
+    def set_velocity_enu(self, east: float, north: float, up: float) -> None:
+        self._guard.set(east, north, up)
+
+    async def hold(self) -> None:
+        self._refuse("hold")
+        self.mode = FlightMode.HOLD
+
+    async def land(self) -> None:
+        self._refuse("land")
+        self.mode, self._climb_to = FlightMode.LAND, 0.0
+
+    async def rtl(self) -> None:
+        self._refuse("rtl")
+        self.mode, self._climb_to = FlightMode.RTL, self.position.up_m
+
+    async def disarm(self) -> None:
+        self._refuse("disarm")
+        if self.position.up_m > 0.1:
+            raise CommandDenied("disarm", "DENIED", "in the air")
+        self.armed = False
+
+    def telemetry(self) -> AsyncIterator[Telemetry]:
+        return self._broadcast.stream()
+
+    async def close(self) -> None:
+        self._connected = False
+        if self._task is not None:
+            self._task.cancel()
+            await asyncio.gather(self._task, return_exceptions=True)
+            self._task = None
+        self._broadcast.close()
+
+    def step(self, dt_s: float) -> Telemetry:
+        """Advance the vehicle by ``dt_s`` and publish its telemetry."""
+        e, n, u = self.position
+        v = Enu(0.0, 0.0, 0.0)
+        climb = self._settings.max_climb_m_s
+        if self.armed and self.mode is FlightMode.GUIDED:
+            v = self._guard.current()
+        if self._climb_to is not None and self.mode is not FlightMode.GUIDED:
+            v = Enu(0.0, 0.0, max(-climb, min(climb, (self._climb_to - u) / max(dt_s, 1e-9))))
+        if self.mode is FlightMode.RTL:
+            home = self._home
+            dist = math.hypot(home.east_m - e, home.north_m - n)
+            speed = min(self._settings.max_speed_m_s, dist / max(dt_s, 1e-9))
+            if dist > 0:
+                v = Enu(speed * (home.east_m - e) / dist, speed * (home.north_m - n) / dist, 0.0)
+        self.position = Enu(e + v.east_m * dt_s, n + v.north_m * dt_s, max(0.0, u + v.up_m * dt_s))
+        if self._climb_to is not None and self.mode is FlightMode.HOLD:
+            self._climb_to = (
+                None if abs(self.position.up_m - self._climb_to) < 1e-6 else self._climb_to
+            )
+        landed = LandedState.IN_AIR if self.position.up_m > 0.1 else LandedState.ON_GROUND
+        self._latest = Telemetry(
+            time_s=self._clock(),
+            position=self.position,
+            altitude_rel_m=self.position.up_m,
+            velocity=v,
+            heading_deg=0.0,
+            armed=self.armed,
+            mode=self.mode,
+            landed=landed,
+            battery_remaining=1.0,
+            battery_voltage_v=16.8,
+            gps_fix=3,
+            satellites=12,
+        )
+        self._broadcast.publish(self._latest)
+        return self._latest
+
+    async def _run(self) -> None:
+        period = 1.0 / self._settings.telemetry_rate_hz
+        last = self._clock()
+        while True:
+            await asyncio.sleep(period)
+            now = self._clock()
+            self.step(now - last)
+            last = now

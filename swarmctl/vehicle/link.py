@@ -1,0 +1,185 @@
+"""The vehicle port: one async interface over pymavlink, MAVSDK and an in-memory fake.
+
+``open_link(url, settings)`` picks the adapter from the connection string's scheme:
+
+==================================  =================================================
+``udpout:HOST:PORT``, ``udpin:``,   pymavlink (``PymavlinkLink``), the string passed to
+``udp:``, ``tcp:``, ``tcpin:``,     ``mavutil.mavlink_connection`` as pymavlink spells
+``serial:/dev/ttyX[:BAUD]``         it (``serial:`` is stripped)
+``mavsdk:URL``                      MAVSDK 4.x (``MavsdkLink``), URL as MAVSDK spells it,
+                                    e.g. ``mavsdk:udpout://127.0.0.1:14540``
+``fake:``                           in-memory vehicle (``FakeLink``) for unit tests
+==================================  =================================================
+
+Shared by every adapter: the setpoint guard (speed clamp and stale-controller watchdog)
+and the telemetry broadcast.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import AsyncIterator, Callable
+from typing import Protocol
+
+from swarmctl.geo import Enu
+from swarmctl.vehicle.types import Autopilot, LinkSettings, Telemetry
+
+Clock = Callable[[], float]
+
+
+class VehicleLink(Protocol):
+    """One autopilot, driven in the swarm frame. Every wait has a deadline."""
+
+    @property
+    def autopilot(self) -> Autopilot: ...
+
+    @property
+    def system_id(self) -> int: ...
+
+    @property
+    def latest(self) -> Telemetry | None: ...
+
+    @property
+    def healthy(self) -> bool:
+        """The vehicle is being heard: its heartbeat (pymavlink) or its position (MAVSDK)
+        arrived within heartbeat_timeout_s."""
+        ...
+
+    async def connect(self, timeout_s: float) -> None:
+        """Open the link and wait for the autopilot's heartbeat (NoHeartbeat)."""
+
+    async def wait_ready(self, timeout_s: float) -> None:
+        """Wait for GPS fix, home and pre-arm checks (NotReady names what is missing)."""
+
+    async def set_guided(self) -> None:
+        """Enter external velocity control: ArduPilot GUIDED, PX4 OFFBOARD (streaming)."""
+
+    async def arm(self) -> None: ...
+
+    async def takeoff(self, altitude_m: float) -> None:
+        """Climb to ``altitude_m`` above home; returns when there (CommandTimeout)."""
+
+    def set_velocity_enu(self, east: float, north: float, up: float) -> None:
+        """The controller's newest velocity (m/s, swarm frame); streamed, clamped and
+        replaced by zero if not refreshed within setpoint_timeout_s."""
+
+    async def hold(self) -> None: ...
+
+    async def land(self) -> None: ...
+
+    async def rtl(self) -> None: ...
+
+    async def disarm(self) -> None: ...
+
+    def telemetry(self) -> AsyncIterator[Telemetry]:
+        """Snapshots as they arrive; ends when the link closes."""
+        ...
+
+    async def close(self) -> None:
+        """Stop streaming, close sockets. Idempotent."""
+
+
+class SetpointGuard:
+    """The velocity the stream sends: the controller's newest, clamped, or zero if stale.
+
+    A controller that stops refreshing its setpoint (crashed task, stuck loop) must never
+    leave the drone flying the last one: after ``timeout_s`` the guard answers zero.
+    """
+
+    _ZERO = Enu(0.0, 0.0, 0.0)
+
+    def __init__(self, settings: LinkSettings, clock: Clock) -> None:
+        self._settings = settings
+        self._clock = clock
+        # (velocity, time set) replaced as one object, so a stream thread reading it while
+        # the controller writes never pairs a new velocity with an old time
+        self._entry: tuple[Enu, float] = (self._ZERO, -math.inf)
+        self.stale_periods = 0  # how many stream periods fell back to zero
+
+    def set(self, east: float, north: float, up: float) -> None:
+        if not all(math.isfinite(v) for v in (east, north, up)):
+            raise ValueError(f"velocity setpoint must be finite, got {(east, north, up)}")
+        s = self._settings
+        speed = math.hypot(east, north)
+        scale = min(1.0, s.max_speed_m_s / speed) if speed > 0 else 1.0
+        up = max(-s.max_climb_m_s, min(s.max_climb_m_s, up))
+        self._entry = (Enu(east * scale, north * scale, up), self._clock())
+
+    def reset(self) -> None:
+        """Forget the setpoint (on leaving velocity control)."""
+        self._entry = (self._ZERO, -math.inf)
+
+    @property
+    def fresh(self) -> bool:
+        return self._clock() - self._entry[1] <= self._settings.setpoint_timeout_s
+
+    def current(self) -> Enu:
+        """What to send now (safe to call from a stream thread)."""
+        velocity, updated = self._entry
+        if self._clock() - updated <= self._settings.setpoint_timeout_s:
+            return velocity
+        self.stale_periods += 1
+        return self._ZERO
+
+
+class Broadcast:
+    """Latest-first fan-out of telemetry to any number of async readers."""
+
+    def __init__(self, depth: int = 8) -> None:
+        self._queues: set[asyncio.Queue[Telemetry | None]] = set()
+        self._depth = depth
+        self._closed = False
+
+    def publish(self, item: Telemetry) -> None:
+        for q in self._queues:
+            if q.full():  # a slow reader loses the oldest snapshot, not the newest
+                q.get_nowait()
+            q.put_nowait(item)
+
+    def close(self) -> None:
+        self._closed = True
+        for q in self._queues:
+            if q.full():
+                q.get_nowait()
+            q.put_nowait(None)
+
+    async def stream(self) -> AsyncIterator[Telemetry]:
+        q: asyncio.Queue[Telemetry | None] = asyncio.Queue(self._depth)
+        if self._closed:
+            return
+        self._queues.add(q)
+        try:
+            while (item := await q.get()) is not None:
+                yield item
+        finally:
+            self._queues.discard(q)
+
+
+LinkFactory = Callable[[str, LinkSettings, Clock], VehicleLink]
+
+# scheme -> "module:class"; imported on first use, so that a pymavlink-only agent never
+# loads MAVSDK's native library (and the other way round)
+SCHEMES: dict[str, str] = {
+    **dict.fromkeys(
+        ("udpout", "udpin", "udp", "tcp", "tcpin", "serial"),
+        "swarmctl.vehicle.pymavlink_link:PymavlinkLink",
+    ),
+    "mavsdk": "swarmctl.vehicle.mavsdk_link:MavsdkLink",
+    "fake": "swarmctl.vehicle.fake:FakeLink",
+}
+
+
+def open_link(url: str, settings: LinkSettings, clock: Clock | None = None) -> VehicleLink:
+    """The adapter for ``url``'s scheme (see the module docstring); not yet connected."""
+    import importlib
+    import time
+
+    scheme, sep, _ = url.partition(":")
+    target = SCHEMES.get(scheme.lower()) if sep else None
+    if target is None:
+        known = ", ".join(sorted(SCHEMES))
+        raise ValueError(f"vehicle connection {url!r}: unknown scheme (known: {known})")
+    module, cls = target.split(":")
+    factory: LinkFactory = getattr(importlib.import_module(module), cls)
+    return factory(url, settings, clock or time.monotonic)

@@ -1,0 +1,119 @@
+"""What a vehicle link deals in: modes, telemetry in the swarm frame, settings, errors.
+
+Everything here is autopilot-neutral: adapters map ArduPilot and PX4 specifics onto it.
+Units are in the names; positions and velocities are swarm ENU (see ``swarmctl.geo``).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Annotated
+
+import msgspec
+from msgspec import Meta
+
+from swarmctl.geo import Enu, GeoOrigin
+
+
+class Autopilot(enum.StrEnum):
+    ARDUPILOT = "ardupilot"
+    PX4 = "px4"
+    OTHER = "other"
+
+
+class FlightMode(enum.StrEnum):
+    """What the autopilot is doing, whatever it calls it."""
+
+    UNKNOWN = "unknown"
+    MANUAL = "manual"  # pilot modes: STABILIZE, ALT_HOLD, POSCTL, ...
+    GUIDED = "guided"  # external velocity control: ArduPilot GUIDED, PX4 OFFBOARD
+    TAKEOFF = "takeoff"
+    HOLD = "hold"  # LOITER, BRAKE, POSHOLD; PX4 AUTO.LOITER ("Hold")
+    LAND = "land"
+    RTL = "rtl"
+    MISSION = "mission"
+    OTHER = "other"
+
+
+class LandedState(enum.StrEnum):
+    UNKNOWN = "unknown"
+    ON_GROUND = "on_ground"
+    TAKING_OFF = "taking_off"
+    IN_AIR = "in_air"
+    LANDING = "landing"
+
+
+@dataclass(frozen=True, slots=True)
+class Telemetry:
+    """One snapshot of a vehicle, in the swarm frame, as last heard."""
+
+    time_s: float  # link clock when the position arrived
+    position: Enu  # metres from the fleet origin; up is above the origin's altitude
+    altitude_rel_m: float  # above the vehicle's home
+    velocity: Enu  # m/s
+    heading_deg: float  # compass, 0 = north, clockwise
+    armed: bool
+    mode: FlightMode
+    landed: LandedState
+    battery_remaining: float  # 0..1, NaN when unknown
+    battery_voltage_v: float  # NaN when unknown
+    gps_fix: int  # GPS_FIX_TYPE: 3 = 3D fix
+    satellites: int
+
+    @property
+    def speed_h_m_s(self) -> float:
+        return math.hypot(self.velocity.east_m, self.velocity.north_m)
+
+
+Positive = Annotated[float, Meta(gt=0)]
+
+
+class LinkSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How a link talks to its vehicle; defaults are safe for a multicopter swarm."""
+
+    origin: GeoOrigin  # the fleet's shared ENU origin
+    setpoint_rate_hz: Annotated[float, Meta(ge=10, le=50)] = 20.0  # >= 10 Hz, SPEC 5
+    setpoint_timeout_s: Positive = 1.0  # stale controller -> zero velocity after this
+    max_speed_m_s: Positive = 15.0  # horizontal clamp (S_max)
+    max_climb_m_s: Positive = 3.0  # vertical clamp, up and down
+    heartbeat_timeout_s: Positive = 3.0  # no heartbeat for this long: link lost
+    command_timeout_s: Positive = 5.0  # one command, retries included
+    telemetry_rate_hz: Annotated[float, Meta(gt=0, le=50)] = 10.0
+    takeoff_timeout_s: Positive = 60.0
+    mode_timeout_s: Positive = 5.0  # a mode change to show in the heartbeat
+    altitude_tolerance_m: Positive = 0.5  # takeoff is done this close to the target
+
+    def __post_init__(self) -> None:
+        GeoOrigin(*self.origin).check()
+
+
+class VehicleError(Exception):
+    """Base of everything a vehicle link raises on purpose."""
+
+
+class NoHeartbeat(VehicleError):
+    """No autopilot heartbeat within the deadline."""
+
+
+class CommandTimeout(VehicleError):
+    """No answer (or no effect) within the deadline."""
+
+
+class LinkLost(CommandTimeout):
+    """The autopilot went silent (nothing heard for heartbeat_timeout_s), so a command was
+    not even tried. A CommandTimeout: adapters that only notice the silence by waiting
+    raise the plain CommandTimeout instead."""
+
+
+class CommandDenied(VehicleError):
+    """The autopilot answered, and the answer was no."""
+
+    def __init__(self, command: str, result: str, detail: str = "") -> None:
+        self.command, self.result = command, result
+        super().__init__(f"{command} refused: {result}{f' ({detail})' if detail else ''}")
+
+
+class NotReady(VehicleError):
+    """The vehicle did not become ready to fly within the deadline; says what is missing."""

@@ -1,0 +1,34 @@
+"""A throwaway controller process for the "agent dies" test: flies east until killed.
+
+    python tests/integration/link_process.py URL
+
+Prints ``streaming`` once its vehicle is in velocity control, then refreshes an east
+2 m/s setpoint forever. The test SIGKILLs it: no goodbye, no clean shutdown.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+
+from swarmctl.geo import GeoOrigin
+from swarmctl.vehicle.link import open_link
+from swarmctl.vehicle.types import LinkSettings
+
+
+async def main(url: str) -> None:
+    link = open_link(url, LinkSettings(origin=GeoOrigin(47.397742, 8.545594, 488.0)))
+    await link.connect(10)
+    await link.wait_ready(30)
+    await link.arm()
+    await link.takeoff(3.0)
+    link.set_velocity_enu(2.0, 0.0, 0.0)
+    await link.set_guided()
+    print("streaming", flush=True)
+    while True:
+        link.set_velocity_enu(2.0, 0.0, 0.0)
+        await asyncio.sleep(0.1)
+
+
+if __name__ == "__main__":
+    asyncio.run(main(sys.argv[1]))

@@ -1,0 +1,223 @@
+"""The pymavlink adapter against sitl_mock, ArduCopter and PX4 personalities, over UDP.
+
+Deadlines in these tests are behavioural (a failsafe must act within its timeout plus a
+margin for a loaded 2-core CI machine), never speed measurements.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sitl_mock.modes import Personality
+from swarmctl.vehicle.link import open_link
+from swarmctl.vehicle.types import (
+    Autopilot,
+    CommandDenied,
+    CommandTimeout,
+    FlightMode,
+    LinkLost,
+    NoHeartbeat,
+)
+
+pytestmark = pytest.mark.timeout(120)
+REPO = Path(__file__).resolve().parents[2]
+BOTH = pytest.mark.parametrize("personality", [Personality.ARDUCOPTER, Personality.PX4])
+EXPECTED = {Personality.ARDUCOPTER: Autopilot.ARDUPILOT, Personality.PX4: Autopilot.PX4}
+
+
+def url(port: int) -> str:
+    return f"udpout:127.0.0.1:{port}"
+
+
+async def airborne(link, altitude_m: float = 3.0) -> None:
+    await link.connect(10)
+    await link.wait_ready(30)
+    await link.arm()
+    await link.takeoff(altitude_m)
+    await link.set_guided()
+
+
+async def fly(link, east: float, north: float, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        link.set_velocity_enu(east, north, 0.0)
+        await asyncio.sleep(0.05)
+
+
+@BOTH
+def test_ready_arm_takeoff_and_fly_a_swarm_frame_velocity(mock_fleet, settings, personality):
+    async def main():
+        with mock_fleet(personality) as f:
+            link = open_link(url(f.ports[0]), settings)
+            try:
+                await airborne(link)
+                assert link.autopilot is EXPECTED[personality] and link.system_id == 1
+                await asyncio.sleep(0.3)  # a telemetry snapshot taken after the mode change
+                t = link.latest
+                assert t.armed and t.mode is FlightMode.GUIDED
+                assert t.altitude_rel_m == pytest.approx(3.0, abs=settings.altitude_tolerance_m)
+                await fly(link, 2.0, -1.0, 1.5)  # lag and acceleration ramp are over
+                start = link.latest
+                await fly(link, 2.0, -1.0, 3.0)
+                end = link.latest
+            finally:
+                await link.close()
+        dt = end.time_s - start.time_s
+        # Steady state: the mock tracks the velocity exactly; 0.25 m covers one telemetry
+        # sample (10 Hz) of timing between link clock and vehicle, plus position rounding.
+        assert end.position.east_m - start.position.east_m == pytest.approx(2.0 * dt, abs=0.25)
+        assert end.position.north_m - start.position.north_m == pytest.approx(-1.0 * dt, abs=0.25)
+        assert end.velocity.east_m == pytest.approx(2.0, abs=0.05)
+        assert end.velocity.north_m == pytest.approx(-1.0, abs=0.05)
+        assert abs(end.position.up_m - start.position.up_m) < 0.2
+
+    asyncio.run(main())
+
+
+@BOTH
+def test_stale_controller_gets_zero_velocity_not_its_last_setpoint(
+    mock_fleet, settings, personality
+):
+    async def main():
+        with mock_fleet(personality) as f:
+            link = open_link(url(f.ports[0]), settings)
+            try:
+                await airborne(link)
+                await fly(link, 3.0, 0.0, 3.0)
+                assert link.latest.speed_h_m_s > 2.5
+                stopped_refreshing = time.monotonic()
+                # the controller goes quiet; the link keeps streaming, but zeros
+                while link.latest.speed_h_m_s > 0.2:
+                    assert time.monotonic() - stopped_refreshing < settings.setpoint_timeout_s + 3
+                    await asyncio.sleep(0.05)
+                assert time.monotonic() - stopped_refreshing > settings.setpoint_timeout_s - 0.1
+                await asyncio.sleep(4.0)  # longer than ArduCopter's 3 s GUIDED timeout
+                assert link.latest.mode is FlightMode.GUIDED and link.latest.speed_h_m_s < 0.2
+                assert link.streaming
+            finally:
+                await link.close()
+
+    asyncio.run(main())
+
+
+@BOTH
+def test_speed_is_clamped_at_the_link(mock_fleet, settings, personality):
+    async def main():
+        capped = type(settings)(origin=settings.origin, max_speed_m_s=4.0, max_climb_m_s=0.5)
+        with mock_fleet(personality) as f:
+            link = open_link(url(f.ports[0]), capped)
+            try:
+                await airborne(link)
+                await fly(link, 30.0, 30.0, 4.0)
+                assert link.latest.speed_h_m_s == pytest.approx(4.0, abs=0.15)
+                deadline = time.monotonic() + 2.0
+                while time.monotonic() < deadline:
+                    link.set_velocity_enu(0.0, 0.0, 10.0)
+                    await asyncio.sleep(0.05)
+                assert link.latest.velocity.up_m == pytest.approx(0.5, abs=0.05)
+                with pytest.raises(ValueError, match="finite"):
+                    link.set_velocity_enu(math.nan, 0.0, 0.0)
+            finally:
+                await link.close()
+
+    asyncio.run(main())
+
+
+@BOTH
+def test_a_killed_controller_process_lets_the_autopilot_failsafe_act(mock_fleet, personality):
+    script = Path(__file__).with_name("link_process.py")
+    with mock_fleet(personality) as f:
+        env = {**os.environ, "PYTHONPATH": str(REPO)}  # the code under test, not an install
+        proc = subprocess.Popen(
+            [sys.executable, str(script), url(f.ports[0])],
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        try:
+            assert proc.stdout.readline().strip() == "streaming"
+            time.sleep(2.0)
+            vehicle = lambda: f.server.fleet.vehicles[0].ap  # noqa: E731
+            speed = lambda: math.hypot(*vehicle().kin.vel[:2])  # noqa: E731
+            assert f.call(speed) > 1.5
+            proc.kill()
+            proc.wait(timeout=10)
+            killed = time.monotonic()
+            if personality is Personality.ARDUCOPTER:  # GUIDED velocity timeout 3 s: stop
+                while f.call(speed) > 0.2:
+                    assert time.monotonic() - killed < 3.0 + 3.0
+                    time.sleep(0.1)
+                assert time.monotonic() - killed > 2.0
+            else:  # PX4: offboard loss > 1 s: Hold
+                hold = f.call(lambda: vehicle().rules.mode_name(vehicle().custom_mode))
+                while "LOITER" not in hold:
+                    assert time.monotonic() - killed < 1.0 + 3.0
+                    time.sleep(0.1)
+                    hold = f.call(lambda: vehicle().rules.mode_name(vehicle().custom_mode))
+        finally:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
+def test_no_heartbeat_is_reported_within_its_deadline(settings):
+    async def main():
+        silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # listens, never answers
+        silent.bind(("127.0.0.1", 0))
+        try:
+            link = open_link(url(silent.getsockname()[1]), settings)
+            started = time.monotonic()
+            with pytest.raises(NoHeartbeat, match=r"no autopilot heartbeat within 1\.5 s"):
+                await link.connect(1.5)
+            assert 1.4 < time.monotonic() - started < 1.5 + 2.0
+            await link.close()
+        finally:
+            silent.close()
+
+    asyncio.run(main())
+
+
+@BOTH
+def test_denied_arm_timeout_and_link_loss_are_typed(mock_fleet, settings, personality):
+    async def main():
+        quick = type(settings)(
+            origin=settings.origin, command_timeout_s=1.5, heartbeat_timeout_s=2.0
+        )
+        with mock_fleet(personality) as f:
+            link = open_link(url(f.ports[0]), quick)
+            try:
+                await link.connect(10)
+                await link.wait_ready(30)
+                f.call(f.server.faults.gps_loss, 0)
+                with pytest.raises(CommandDenied) as refused:
+                    await link.arm()
+                # ArduCopter already refuses GUIDED without a position; PX4 refuses the arm
+                expected = (
+                    "DO_SET_MODE" if personality is Personality.ARDUCOPTER else "COMPONENT_ARM"
+                )
+                assert refused.value.command.startswith(expected)
+                assert refused.value.result in ("FAILED", "DENIED", "TEMPORARILY_REJECTED")
+                assert not link.armed
+                f.call(f.server.faults.gps_restore, 0)
+                await link.wait_ready(30)
+                f.call(f.server.faults.kill, 0)  # silent from now on
+                started = time.monotonic()
+                with pytest.raises(CommandTimeout, match=r"no answer within 1\.5 s"):
+                    await link.arm()
+                assert 1.4 < time.monotonic() - started < 1.5 + 2.0
+                await asyncio.sleep(2.5)
+                assert not link.healthy
+                with pytest.raises(LinkLost):
+                    await link.land()
+            finally:
+                await link.close()
+
+    asyncio.run(main())

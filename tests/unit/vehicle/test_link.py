@@ -1,0 +1,128 @@
+"""The shared pieces of every vehicle link, and the in-memory fake, without sockets."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+
+from swarmctl.geo import GeoOrigin
+from swarmctl.vehicle.link import SCHEMES, Broadcast, SetpointGuard, open_link
+from swarmctl.vehicle.types import (
+    CommandDenied,
+    FlightMode,
+    LinkSettings,
+    NoHeartbeat,
+)
+
+SETTINGS = LinkSettings(origin=GeoOrigin(47.4, 8.5, 488.0), max_speed_m_s=15.0, max_climb_m_s=3.0)
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_guard_clamps_speed_and_climb_keeping_the_direction():
+    guard = SetpointGuard(SETTINGS, Clock())
+    guard.set(30.0, 40.0, -9.0)  # 50 m/s at 53 deg, diving at 9 m/s
+    e, n, u = guard.current()
+    assert math.hypot(e, n) == pytest.approx(15.0) and e / n == pytest.approx(0.75)
+    assert u == -3.0
+    guard.set(3.0, 4.0, 1.0)  # within limits: untouched
+    assert guard.current() == (3.0, 4.0, 1.0)
+    with pytest.raises(ValueError, match="finite"):
+        guard.set(math.inf, 0.0, 0.0)
+    assert guard.current() == (3.0, 4.0, 1.0)  # a bad value does not replace a good one
+
+
+def test_guard_falls_back_to_zero_when_the_controller_goes_quiet():
+    clock = Clock()
+    guard = SetpointGuard(SETTINGS, clock)
+    assert guard.current() == (0.0, 0.0, 0.0)  # nothing set yet: zero
+    guard.set(5.0, 0.0, 0.0)
+    clock.now += SETTINGS.setpoint_timeout_s
+    assert guard.current() == (5.0, 0.0, 0.0)  # exactly at the timeout: still fresh
+    clock.now += 0.01
+    stale_before = guard.stale_periods
+    assert guard.current() == (0.0, 0.0, 0.0) and guard.stale_periods == stale_before + 1
+    guard.set(1.0, 1.0, 0.0)  # a live controller takes over again at once
+    assert guard.current() == (1.0, 1.0, 0.0)
+    guard.reset()
+    assert guard.current() == (0.0, 0.0, 0.0)
+
+
+def test_broadcast_keeps_the_newest_for_slow_readers_and_ends_on_close():
+    async def main():
+        b = Broadcast(depth=2)
+        got = []
+
+        async def reader():
+            async for item in b.stream():
+                got.append(item)
+
+        task = asyncio.create_task(reader())
+        await asyncio.sleep(0)
+        for k in range(5):
+            b.publish(k)  # the reader does not run in between: only the last two remain
+        b.close()
+        await asyncio.wait_for(task, 1.0)
+        return got
+
+    assert asyncio.run(main()) == [4]  # depth 2: 4 and the end marker fit
+
+
+def test_registry_names_every_scheme_and_refuses_unknown_ones():
+    assert {"udpout", "udpin", "tcp", "serial", "mavsdk", "fake"} <= set(SCHEMES)
+    with pytest.raises(ValueError, match="unknown scheme"):
+        open_link("carrier-pigeon:7", SETTINGS)
+    with pytest.raises(ValueError, match="unknown scheme"):
+        open_link("udpout", SETTINGS)
+
+
+def test_fake_vehicle_flies_the_guarded_setpoint():
+    async def main():
+        clock = Clock()
+        link = open_link("fake:home=10,20&manual=1", SETTINGS, clock)
+        await link.connect(1.0)
+        await link.wait_ready(1.0)
+        await link.arm()
+        takeoff = asyncio.create_task(link.takeoff(5.0))
+        for _ in range(10):
+            await asyncio.sleep(0.03)  # let takeoff() look, then move the vehicle on
+            clock.now += 0.5
+            link.step(0.5)
+        await asyncio.wait_for(takeoff, 1.0)
+        assert link.latest.altitude_rel_m == pytest.approx(5.0)
+        assert link.latest.position[:2] == (10.0, 20.0)
+        await link.set_guided()
+        link.set_velocity_enu(100.0, 0.0, 0.0)  # clamped to 15 m/s
+        clock.now += 1.0
+        t = link.step(1.0)
+        assert t.position.east_m == pytest.approx(25.0) and t.mode is FlightMode.GUIDED
+        clock.now += 2.0  # the controller went quiet: the fake stops like a real link
+        t = link.step(2.0)
+        assert t.position.east_m == pytest.approx(25.0)
+        with pytest.raises(CommandDenied, match="in the air"):
+            await link.disarm()
+        await link.close()
+
+    asyncio.run(main())
+
+
+def test_fake_vehicle_can_refuse_and_stay_silent():
+    async def main():
+        link = open_link("fake:deny=arm", SETTINGS)
+        await link.connect(1.0)
+        with pytest.raises(CommandDenied, match="arm refused"):
+            await link.arm()
+        await link.close()
+        silent = open_link("fake:silent=1", SETTINGS)
+        with pytest.raises(NoHeartbeat):
+            await silent.connect(0.05)
+
+    asyncio.run(main())
