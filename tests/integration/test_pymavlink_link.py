@@ -221,3 +221,40 @@ def test_denied_arm_timeout_and_link_loss_are_typed(mock_fleet, settings, person
                 await link.close()
 
     asyncio.run(main())
+
+
+@BOTH
+def test_hold_land_and_rtl(mock_fleet, settings, personality):
+    async def main():
+        with mock_fleet(personality) as f:
+            link = open_link(url(f.ports[0]), settings)
+            try:
+                await airborne(link)
+                await fly(link, 3.0, 3.0, 3.0)
+                await link.hold()
+                assert not link.streaming
+                await asyncio.sleep(2.0)  # brakes and holds where it is
+                assert link.latest.mode is FlightMode.HOLD and link.latest.speed_h_m_s < 0.2
+                with pytest.raises(CommandDenied, match="COMPONENT_ARM_DISARM refused"):
+                    await link.disarm()  # in the air
+                await link.land()
+                deadline = time.monotonic() + 30
+                while link.latest.armed:  # touches down, then disarms by itself
+                    assert time.monotonic() < deadline, link.latest
+                    await asyncio.sleep(0.2)
+                assert link.latest.altitude_rel_m < 0.2
+                landed_at = link.latest.position
+                assert math.hypot(landed_at.east_m, landed_at.north_m) > 5.0  # where it was
+                await link.arm()
+                await link.takeoff(2.0)
+                await link.rtl()
+                await asyncio.sleep(4.0)
+                t = link.latest
+                assert t.mode is FlightMode.RTL
+                homeward = math.hypot(t.position.east_m, t.position.north_m)
+                climbing = t.altitude_rel_m > 2.5  # both autopilots climb to an RTL altitude
+                assert climbing or homeward < math.hypot(landed_at.east_m, landed_at.north_m) - 1
+            finally:
+                await link.close()
+
+    asyncio.run(main())
