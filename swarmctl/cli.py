@@ -214,6 +214,31 @@ def experiment(
         click.echo(f"figure {fig}: {out_dir / f'fig{fig}.csv'}, {out_dir / f'fig{fig}.png'}")
 
 
+@cli.command()
+@click.option(
+    "--listen",
+    multiple=True,
+    metavar="ENDPOINT",
+    help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable) "
+    "[default: from --config, else tcp/127.0.0.1:7447, loopback only].",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Zenoh JSON5 configuration, e.g. configs/zenoh/router.json5.",
+)
+def router(listen: tuple[str, ...], config_path: Path | None) -> None:
+    """Run a Zenoh router for drones and ground stations until SIGINT/SIGTERM."""
+    from swarmctl.router import RouterError, serve
+
+    try:
+        serve(listen, config_path, click.echo)
+    except RouterError as err:
+        raise UserError(str(err)) from None
+
+
 def main() -> None:
     cli(prog_name="swarmctl")
 

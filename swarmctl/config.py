@@ -18,7 +18,10 @@ import msgspec
 import yaml
 from msgspec import Meta
 
+from swarmctl.agent.settings import AgentSettings, FleetSettings
 from swarmctl.core.params import FieldBox, VFParams
+from swarmctl.gossip.node import GossipSettings
+from swarmctl.vehicle.types import LinkOptions
 
 Positive = Annotated[float, Meta(gt=0)]
 NonNegative = Annotated[float, Meta(ge=0)]
@@ -127,6 +130,11 @@ class Config(_Section):
     vf: VFSection
     events: EventsSection
     baselines: BaselinesSection
+    # live flight (agent, GCS); the simulator ignores them
+    fleet: FleetSettings | None = None
+    agent: AgentSettings = msgspec.field(default_factory=AgentSettings)
+    link: LinkOptions = msgspec.field(default_factory=LinkOptions)
+    gossip: GossipSettings = msgspec.field(default_factory=GossipSettings)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -170,6 +178,17 @@ class Config(_Section):
                 "shares the S_max budget with its circle",
             ),
             (u.root_id >= u.count, "uav.root_id", f"must be a node id below uav.count ({u.count})"),
+            (
+                self.gossip.cell_m < u.comm_range_m,
+                "gossip.cell_m",
+                f"must be at least uav.comm_range_m ({u.comm_range_m:g}): a sharded drone "
+                "would miss neighbours in range",
+            ),
+            (
+                self.agent.state_rate_hz * sim.dt_s < 1,
+                "agent.state_rate_hz",
+                f"must give at least one state per sim.dt_s ({sim.dt_s:g} s)",
+            ),
             (
                 u.deploy_square_m > min(self.field.x_size_m, self.field.y_size_m),
                 "uav.deploy_square_m",
@@ -329,4 +348,8 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
     for key, value in (overrides or {}).items():
         _set_dotted(raw, key, value)
     source = f"{path} (with --set)" if overrides else str(path)
-    return _convert(raw, source)
+    config = _convert(raw, source)
+    if config.fleet is not None:
+        fleet = config.fleet.resolved(path.parent)
+        config = msgspec.structs.replace(config, fleet=fleet)
+    return config

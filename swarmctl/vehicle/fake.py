@@ -74,8 +74,13 @@ class FakeLink:
     async def wait_ready(self, timeout_s: float) -> None:
         self._refuse("wait_ready")
 
+    @property
+    def streaming(self) -> bool:
+        return self._connected and self.mode is FlightMode.GUIDED
+
     async def set_guided(self) -> None:
         self._refuse("set_guided")
+        self._guard.reset()
         self.mode = FlightMode.GUIDED
 
     async def arm(self) -> None:
@@ -128,23 +133,22 @@ class FakeLink:
     def step(self, dt_s: float) -> Telemetry:
         """Advance the vehicle by ``dt_s`` and publish its telemetry."""
         e, n, u = self.position
-        v = Enu(0.0, 0.0, 0.0)
-        climb = self._settings.max_climb_m_s
+        ve = vn = vu = 0.0
         if self.armed and self.mode is FlightMode.GUIDED:
-            v = self._guard.current()
-        if self._climb_to is not None and self.mode is not FlightMode.GUIDED:
-            v = Enu(0.0, 0.0, max(-climb, min(climb, (self._climb_to - u) / max(dt_s, 1e-9))))
-        if self.mode is FlightMode.RTL:
-            home = self._home
-            dist = math.hypot(home.east_m - e, home.north_m - n)
+            ve, vn, vu = self._guard.current()
+        if self.mode is FlightMode.RTL:  # straight home at full speed
+            dist = math.hypot(self._home.east_m - e, self._home.north_m - n)
             speed = min(self._settings.max_speed_m_s, dist / max(dt_s, 1e-9))
             if dist > 0:
-                v = Enu(speed * (home.east_m - e) / dist, speed * (home.north_m - n) / dist, 0.0)
-        self.position = Enu(e + v.east_m * dt_s, n + v.north_m * dt_s, max(0.0, u + v.up_m * dt_s))
-        if self._climb_to is not None and self.mode is FlightMode.HOLD:
-            self._climb_to = (
-                None if abs(self.position.up_m - self._climb_to) < 1e-6 else self._climb_to
-            )
+                ve = speed * (self._home.east_m - e) / dist
+                vn = speed * (self._home.north_m - n) / dist
+        if self._climb_to is not None:  # a takeoff or landing runs to its end, in any mode
+            climb = self._settings.max_climb_m_s
+            vu = max(-climb, min(climb, (self._climb_to - u) / max(dt_s, 1e-9)))
+        v = Enu(ve, vn, vu)
+        self.position = Enu(e + ve * dt_s, n + vn * dt_s, max(0.0, u + vu * dt_s))
+        if self._climb_to is not None and abs(self.position.up_m - self._climb_to) < 1e-6:
+            self._climb_to = None
         landed = LandedState.IN_AIR if self.position.up_m > 0.1 else LandedState.ON_GROUND
         self._latest = Telemetry(
             time_s=self._clock(),

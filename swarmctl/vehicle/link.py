@@ -5,7 +5,7 @@
 ==================================  =================================================
 ``udpout:HOST:PORT``, ``udpin:``,   pymavlink (``PymavlinkLink``), the string passed to
 ``udp:``, ``tcp:``, ``tcpin:``,     ``mavutil.mavlink_connection`` as pymavlink spells
-``serial:/dev/ttyX[:BAUD]``         it (``serial:`` is stripped)
+``serial:/dev/ttyX,BAUD``           it (``serial:`` is stripped)
 ``mavsdk:URL``                      MAVSDK 4.x (``MavsdkLink``), URL as MAVSDK spells it,
                                     e.g. ``mavsdk:udpout://127.0.0.1:14540``
 ``fake:``                           in-memory vehicle (``FakeLink``) for unit tests
@@ -41,9 +41,16 @@ class VehicleLink(Protocol):
     def latest(self) -> Telemetry | None: ...
 
     @property
+    def streaming(self) -> bool:
+        """Velocity control is on: set_guided() succeeded and nobody (pilot, failsafe) has
+        taken the vehicle out of GUIDED/OFFBOARD since. Setpoints are ignored otherwise."""
+        ...
+
+    @property
     def healthy(self) -> bool:
-        """The vehicle is being heard: its heartbeat (pymavlink) or its position (MAVSDK)
-        arrived within heartbeat_timeout_s."""
+        """The vehicle is being heard: its heartbeat (pymavlink), or MAVSDK's connection
+        plus any telemetry (MAVSDK), within heartbeat_timeout_s. A GPS loss is not a link
+        loss."""
         ...
 
     async def connect(self, timeout_s: float) -> None:
@@ -109,10 +116,6 @@ class SetpointGuard:
     def reset(self) -> None:
         """Forget the setpoint (on leaving velocity control)."""
         self._entry = (self._ZERO, -math.inf)
-
-    @property
-    def fresh(self) -> bool:
-        return self._clock() - self._entry[1] <= self._settings.setpoint_timeout_s
 
     def current(self) -> Enu:
         """What to send now (safe to call from a stream thread)."""

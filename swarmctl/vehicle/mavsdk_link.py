@@ -1,11 +1,21 @@
 """PX4 through MAVSDK 4.x (``mavsdk.asyncio``): ``mavsdk:udpout://127.0.0.1:14540``.
 
 MAVSDK re-sends the last offboard setpoint from its own thread, whatever the controller
-does. So the setpoint stream runs on a thread of ours too: it sends the guard's value (zero
-once the controller is stale) even when the event loop is stuck, and when the process dies
-both re-sends die with it and PX4's offboard-loss failsafe (COM_OF_LOSS_T) takes over.
+does, until ``Offboard.stop()`` or until a heartbeat shows PX4 out of OFFBOARD (and at
+least 3 s after ``Offboard.start()``). So the setpoint stream runs on a thread of ours too
+(``mavsdk_stream``): it sends the guard's value (zero once the controller is stale) even
+when the event loop is stuck, and when the process dies both re-sends die with it and
+PX4's offboard-loss failsafe (COM_OF_LOSS_T) takes over. A supervisor task on the loop
+commands zero and Hold if that thread dies or stops getting setpoints out.
 
-MAVSDK runs as a companion computer (system id 1, component 195), not a ground station.
+Velocity control is ours only while PX4 is in OFFBOARD: when someone else (RC pilot,
+failsafe) switches mode, the stream stops and stays off until ``set_guided()``; leaving
+velocity control never overrides their mode (``Offboard.stop()``, which means Hold, is
+only sent while telemetry shows OFFBOARD; land and RTL go there directly, not via Hold).
+
+MAVSDK speaks as the vehicle's system id (``LinkSettings.vehicle_sysid``, else 1) with the
+onboard computer's component id (191), like the pymavlink adapter. Refusals carry the
+MAVLink command and MAV_RESULT names the pymavlink adapter uses (``CommandDenied``).
 Every call toward the vehicle has a deadline; plugins are destroyed before their Mavsdk
 instance, and only once no call is still running inside them (the native library aborts
 the process otherwise).
@@ -17,27 +27,24 @@ import asyncio
 import contextlib
 import logging
 import math
-import threading
-import time
 from collections.abc import AsyncIterator, Awaitable, Callable
-from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from mavsdk.asyncio import Autopilot as MavAutopilot
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError, System
+from mavsdk.asyncio import Configuration, Mavsdk, MavsdkConnectionError, System
 from mavsdk.asyncio.plugins import telemetry as mt
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityNedYaw
-from mavsdk.exceptions import MavsdkError
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError
 
-from swarmctl.geo import Enu, enu_to_ned, geodetic_to_enu, ned_to_enu
-from swarmctl.vehicle.link import Broadcast, Clock, SetpointGuard
+from swarmctl.vehicle.link import Clock, SetpointGuard
+from swarmctl.vehicle.mavsdk_stream import ZERO, SetpointStream
+from swarmctl.vehicle.mavsdk_telemetry import TelemetryFollower, VehicleState
 from swarmctl.vehicle.types import (
     Autopilot,
     CommandDenied,
     CommandTimeout,
     FlightMode,
-    LandedState,
+    LinkLost,
     LinkSettings,
     NoHeartbeat,
     NotReady,
@@ -48,46 +55,33 @@ from swarmctl.vehicle.types import (
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
-_F = mt.FlightMode
-MODES = {  # PX4 modes as MAVSDK names them; anything else (READY, FOLLOW_ME) is OTHER
-    _F.OFFBOARD: FlightMode.GUIDED,
-    _F.HOLD: FlightMode.HOLD,
-    _F.TAKEOFF: FlightMode.TAKEOFF,
-    _F.LAND: FlightMode.LAND,
-    _F.RETURN_TO_LAUNCH: FlightMode.RTL,
-    _F.MISSION: FlightMode.MISSION,
-    _F.UNKNOWN: FlightMode.UNKNOWN,
-    **dict.fromkeys(
-        (_F.MANUAL, _F.ALTCTL, _F.POSCTL, _F.ACRO, _F.STABILIZED, _F.RATTITUDE), FlightMode.MANUAL
-    ),
+ONBOARD_COMPUTER = 191  # MAV_COMP_ID_ONBOARD_COMPUTER, the project's component id
+
+# MAVLink command names (as the pymavlink adapter reports them) for CommandDenied.command
+ARM_DISARM, TAKEOFF, SET_MODE = "COMPONENT_ARM_DISARM", "NAV_TAKEOFF", "DO_SET_MODE"
+LAND, RTL = "NAV_LAND", "NAV_RETURN_TO_LAUNCH"
+_SETPOINT, _INTERVAL = "SET_POSITION_TARGET_LOCAL_NED", "SET_MESSAGE_INTERVAL"
+# MAVSDK results as MAV_RESULT names (CommandDenied.result), FAILED for any other. MAVSDK
+# folds DENIED and TEMPORARILY_REJECTED into COMMAND_DENIED: a PX4 "not now" reads DENIED.
+MAV_RESULT = {
+    name: mav_result
+    for mav_result, names in (
+        ("DENIED", "COMMAND_DENIED COMMAND_DENIED_LANDED_STATE_UNKNOWN COMMAND_DENIED_NOT_LANDED"),
+        ("DENIED", "INVALID_ARGUMENT NO_SETPOINT_SET"),
+        ("TEMPORARILY_REJECTED", "BUSY"),
+        ("UNSUPPORTED", "UNSUPPORTED NO_VTOL_TRANSITION_SUPPORT VTOL_TRANSITION_SUPPORT_UNKNOWN"),
+    )
+    for name in names.split()
 }
-LANDED = {mt.LandedState[s.name]: s for s in LandedState}  # same names on both sides
 # MAVSDK results meaning "nobody answered"; everything else is the vehicle saying no
 _NO_ANSWER = {"TIMEOUT", "NO_SYSTEM", "CONNECTION_ERROR"}
 # results MAVSDK also gives when the vehicle is silent (a parameter write that timed out)
 _AMBIGUOUS = {"UNKNOWN", "PARAMETER_ERROR"}
 _SILENT_S = 1.5  # nothing heard for this long: the vehicle is not answering (heartbeat 1 Hz)
 _POLL_S = 0.05
-_ZERO = Enu(0.0, 0.0, 0.0)
-
-
-@dataclass(slots=True)
-class _State:
-    """What the subscriptions last reported (NaN / None when not heard yet)."""
-
-    lat_deg: float = math.nan
-    lon_deg: float = math.nan
-    alt_m: float = math.nan
-    alt_rel_m: float = math.nan
-    velocity: Enu = _ZERO
-    heading_deg: float = math.nan
-    armed: bool = False
-    mode: FlightMode = FlightMode.UNKNOWN
-    landed: LandedState = LandedState.UNKNOWN
-    battery_remaining: float = math.nan
-    battery_voltage_v: float = math.nan
-    gps_fix: int = 0
-    satellites: int = 0
+_SUPERVISE_S = 0.1
+_CLOSE_SLACK_S = 3.0  # close() takes at most command_timeout_s + this
+_RESUBSCRIBE_S = 1.0
 
 
 class MavsdkLink:
@@ -101,14 +95,13 @@ class MavsdkLink:
             raise ValueError(f"MAVSDK connection {url!r}: expected mavsdk:SCHEME://ADDRESS")
         self._url, self._settings, self._clock = address, settings, clock
         self._guard = SetpointGuard(settings, clock)
-        self._broadcast = Broadcast()
-        self._state = _State()
-        self._latest: Telemetry | None = None
-        self._position_at = -math.inf
-        self._heard_at = -math.inf
-        self._connected = False
+        self._state = VehicleState()
         self._closed = False
+        self._follower = TelemetryFollower(
+            self._state, settings.origin, clock, address, lambda: self._closed
+        )
         self._system_id = 0
+        self._own_ids = (settings.vehicle_sysid or 1, ONBOARD_COMPUTER)
         self._mavsdk: Mavsdk | None = None
         self._system: System | None = None
         self._telemetry: mt.TelemetryAsync | None = None
@@ -116,12 +109,13 @@ class MavsdkLink:
         self._offboard: OffboardAsync | None = None
         self._tasks: set[asyncio.Task[None]] = set()
         self._inflight: set[asyncio.Future[Any]] = set()
-        # setpoint stream: our thread, independent of the event loop (see module docstring)
-        self._streaming = threading.Event()
-        self._stop = threading.Event()
-        self._send_lock = threading.Lock()
-        self._thread: threading.Thread | None = None
-        self._mavsdk_resending = False  # MAVSDK repeats a setpoint until offboard.stop()
+        self._stream = SetpointStream(
+            self._guard,
+            settings.setpoint_rate_hz,
+            lambda: self._state.mode is FlightMode.GUIDED,
+            address,
+        )
+        self._mavsdk_resending = False  # MAVSDK may repeat a setpoint (until offboard.stop())
 
     # ------------------------------------------------------------------ properties
     @property
@@ -129,14 +123,50 @@ class MavsdkLink:
         return self._system_id
 
     @property
+    def own_ids(self) -> tuple[int, int]:
+        """(system id, component id) MAVSDK speaks as."""
+        return self._own_ids
+
+    @property
     def latest(self) -> Telemetry | None:
-        return self._latest
+        return self._state.latest
 
     @property
     def healthy(self) -> bool:
-        """Connected, and positions younger than heartbeat_timeout_s."""
-        age = self._clock() - self._position_at
-        return self._connected and age <= self._settings.heartbeat_timeout_s
+        """The vehicle is being heard: MAVSDK sees it connected and some telemetry (any
+        kind, heartbeat-borne included) arrived within heartbeat_timeout_s. A GPS loss is
+        not a link loss: see ``position_age_s``."""
+        age = self._clock() - self._state.heard_at
+        return (
+            self._state.connected and not self._closed and age <= self._settings.heartbeat_timeout_s
+        )
+
+    @property
+    def position_age_s(self) -> float:
+        """Seconds since the last global position (inf before the first)."""
+        return self._clock() - self._state.position_at
+
+    @property
+    def streaming(self) -> bool:
+        """Velocity control is on: set_guided() succeeded (or is entering) and nobody has
+        taken the vehicle out of OFFBOARD since."""
+        return self._stream.active
+
+    @property
+    def control_lost(self) -> bool:
+        """Someone else (pilot, failsafe) left OFFBOARD, or the setpoint stream failed,
+        since the last set_guided(): setpoints are ignored until the next one."""
+        return self._stream.control_lost
+
+    @property
+    def bad_telemetry(self) -> int:
+        """Telemetry items that could not be applied (each logged, rate-limited)."""
+        return self._follower.bad_items
+
+    @property
+    def setpoint_errors(self) -> int:
+        """Stream periods that failed (each logged, rate-limited)."""
+        return self._stream.errors
 
     # ------------------------------------------------------------------ connection
     async def connect(self, timeout_s: float) -> None:
@@ -145,8 +175,7 @@ class MavsdkLink:
             raise VehicleError("MavsdkLink.connect called twice")
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
-        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
-        self._mavsdk = Mavsdk(config)
+        self._mavsdk = Mavsdk(Configuration.create_manual(*self._own_ids, True))
         try:
             await self._call("connect", self._mavsdk.add_any_connection(self._url), timeout_s)
             left = max(0.0, deadline - loop.time())
@@ -160,6 +189,13 @@ class MavsdkLink:
                     f"{self._url}: autopilot is {kind.name}; the MAVSDK adapter flies PX4 only"
                     " (use a pymavlink URL such as udpout:HOST:PORT for ArduPilot)"
                 )
+            sysid = await system.get_system_id()
+            wanted = self._settings.vehicle_sysid
+            if wanted is not None and sysid != wanted:
+                raise VehicleError(
+                    f"{self._url}: the autopilot heard is system {sysid}, not vehicle_sysid"
+                    f" {wanted}"
+                )
         except BaseException as e:
             await self.close()
             if isinstance(e, CommandTimeout):
@@ -169,16 +205,20 @@ class MavsdkLink:
             if isinstance(e, MavsdkConnectionError):
                 raise VehicleError(f"{self._url}: cannot open the connection: {e}") from e
             raise
-        self._system, self._connected = system, True
-        self._system_id = await system.get_system_id()
-        self._heard_at = self._clock()
+        self._system, self._state.connected, self._system_id = system, True, sysid
+        self._state.heard_at = self._clock()
         self._telemetry = mt.TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
         self._start_subscriptions(self._telemetry, system)
-        self._thread = threading.Thread(target=self._stream, name="mavsdk-setpoints", daemon=True)
-        self._thread.start()
+        self._stream.attach(self._offboard._plugin)  # blocking plugin: thread-safe
+        self._spawn(self._supervise())
         await self._set_rates(self._telemetry)
+
+    def _spawn(self, coroutine: Awaitable[None]) -> None:
+        task = asyncio.ensure_future(coroutine)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
 
     async def _set_rates(self, tel: mt.TelemetryAsync) -> None:
         """Ask for positions and velocities at telemetry_rate_hz; a refusal is not fatal."""
@@ -188,107 +228,40 @@ class MavsdkLink:
             ("velocity", tel.set_rate_velocity_ned),
         ):
             try:
-                await self._call(f"set {name} rate", call(rate))
+                await self._call(f"set {name} rate", call(rate), command=_INTERVAL)
             except VehicleError as e:
                 log.warning("%s: %s (keeping the vehicle's default rate)", self._url, e)
 
     def _start_subscriptions(self, tel: mt.TelemetryAsync, system: System) -> None:
-        s = self._state
-
-        def position(p: mt.Position) -> None:
-            s.lat_deg, s.lon_deg = p.latitude_deg, p.longitude_deg
-            s.alt_m, s.alt_rel_m = p.absolute_altitude_m, p.relative_altitude_m
-            self._position_at = self._clock()
-            self._publish()
-
-        def velocity(v: mt.VelocityNed) -> None:
-            s.velocity = ned_to_enu(v.north_m_s, v.east_m_s, v.down_m_s)
-
-        def battery(b: mt.Battery) -> None:
-            s.battery_remaining = b.remaining_percent / 100.0  # MAVSDK: 0..100, NaN unknown
-            s.battery_voltage_v = b.voltage_v
-
-        def gps(g: mt.GpsInfo) -> None:
-            s.gps_fix, s.satellites = int(g.fix_type), g.num_satellites
-
-        def connected(up: bool) -> None:
-            self._connected = up
-
-        def armed(value: bool) -> None:
-            s.armed = value
-
-        def mode(value: mt.FlightMode) -> None:
-            s.mode = MODES.get(value, FlightMode.OTHER)
-
-        def landed(value: mt.LandedState) -> None:
-            s.landed = LANDED.get(value, LandedState.UNKNOWN)
-
-        def heading(h: mt.Heading) -> None:
-            s.heading_deg = h.heading_deg
-
-        follow: list[tuple[Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
-            (tel.subscribe_position, position),
-            (tel.subscribe_velocity_ned, velocity),
-            (tel.subscribe_heading, heading),
-            (tel.subscribe_armed, armed),
-            (tel.subscribe_flight_mode, mode),
-            (tel.subscribe_landed_state, landed),
-            (tel.subscribe_battery, battery),
-            (tel.subscribe_gps_info, gps),
-        ]
-        subscriptions = [self._follow(sub, apply) for sub, apply in follow]
-        subscriptions.append(self._follow(system.is_connected_state, connected, heard=False))
-        for subscription in subscriptions:
-            task = asyncio.create_task(subscription)
-            self._tasks.add(task)
-            task.add_done_callback(self._tasks.discard)
-
-    async def _follow(
-        self,
-        subscribe: Callable[[], AsyncIterator[Any]],
-        apply: Callable[[Any], None],
-        heard: bool = True,
-    ) -> None:
-        try:
-            async for item in subscribe():
-                if heard:  # the vehicle spoke (the connection state is MAVSDK speaking)
-                    self._heard_at = self._clock()
-                apply(item)
-        except (MavsdkError, RuntimeError) as e:  # ends this subscription, never the link
-            log.warning("%s: telemetry subscription ended: %s", self._url, e)
-
-    def _publish(self) -> None:
-        s = self._state
-        if not (math.isfinite(s.lat_deg) and math.isfinite(s.lon_deg) and math.isfinite(s.alt_m)):
-            return
-        self._latest = Telemetry(
-            time_s=self._position_at,
-            position=geodetic_to_enu(s.lat_deg, s.lon_deg, s.alt_m, self._settings.origin),
-            altitude_rel_m=s.alt_rel_m,
-            velocity=s.velocity,
-            heading_deg=s.heading_deg,
-            armed=s.armed,
-            mode=s.mode,
-            landed=s.landed,
-            battery_remaining=s.battery_remaining,
-            battery_voltage_v=s.battery_voltage_v,
-            gps_fix=s.gps_fix,
-            satellites=s.satellites,
-        )
-        self._broadcast.publish(self._latest)
+        self._follower.start(tel, system, self._spawn)
 
     def telemetry(self) -> AsyncIterator[Telemetry]:
-        return self._broadcast.stream()
+        return self._follower.broadcast.stream()
 
     # ------------------------------------------------------------------ calls
-    def _plugins(self, operation: str) -> tuple[mt.TelemetryAsync, ActionAsync, OffboardAsync]:
+    def _plugins(
+        self, operation: str, heard: bool = True
+    ) -> tuple[mt.TelemetryAsync, ActionAsync, OffboardAsync]:
+        """The plugins, or LinkLost: closed, never connected, or (``heard``) silent."""
         tel, action, offboard = self._telemetry, self._action, self._offboard
-        if self._closed or tel is None or action is None or offboard is None:
-            raise CommandTimeout(f"{operation}: not connected")
+        if self._closed:
+            raise LinkLost(f"{operation}: link closed")
+        if tel is None or action is None or offboard is None:
+            raise LinkLost(f"{operation}: not connected")
+        if heard and not self.healthy:
+            timeout_s = self._settings.heartbeat_timeout_s
+            raise LinkLost(f"{operation}: vehicle not heard for {timeout_s:g} s: not sent")
         return tel, action, offboard
 
-    async def _call(self, operation: str, call: Awaitable[T], timeout_s: float | None = None) -> T:
-        """``call`` within a deadline, MAVSDK errors mapped to ours.
+    async def _call(
+        self,
+        operation: str,
+        call: Awaitable[T],
+        timeout_s: float | None = None,
+        command: str = "",
+    ) -> T:
+        """``call`` within a deadline, MAVSDK errors mapped to ours (``command``: the
+        MAVLink name a refusal reports).
 
         On timeout the executor call keeps running: it stays tracked (shielded) so that
         close() waits for it before destroying the plugin it is running in.
@@ -304,10 +277,11 @@ class MavsdkLink:
             raise CommandTimeout(f"{operation}: no answer within {timeout_s:g} s") from None
         except (ActionError, OffboardError, mt.TelemetryError) as e:
             result = e.result.name
-            silent = self._clock() - max(self._heard_at, started) > _SILENT_S
+            silent = self._clock() - max(self._state.heard_at, started) > _SILENT_S
             if result in _NO_ANSWER or (result in _AMBIGUOUS and silent):
                 raise CommandTimeout(f"{operation}: {result} (vehicle not answering)") from e
-            raise CommandDenied(operation, result) from e
+            mav_result = MAV_RESULT.get(result, "FAILED")
+            raise CommandDenied(command or operation, mav_result, f"{operation}: {result}") from e
 
     def _done(self, future: asyncio.Future[Any]) -> None:
         self._inflight.discard(future)
@@ -317,8 +291,17 @@ class MavsdkLink:
     async def _until(
         self, operation: str, ok: Callable[[], bool], timeout_s: float, what: str
     ) -> None:
+        """Wait for ``ok()``: LinkLost once closed, CommandTimeout at the deadline or as
+        soon as the vehicle has not been heard for heartbeat_timeout_s."""
         deadline = self._clock() + timeout_s
         while not ok():
+            if self._closed:
+                raise LinkLost(f"{operation}: link closed while waiting for {what}")
+            if not self.healthy:
+                silent = self._settings.heartbeat_timeout_s
+                raise CommandTimeout(
+                    f"{operation}: vehicle silent for over {silent:g} s, {what} not seen"
+                )
             if self._clock() > deadline:
                 raise CommandTimeout(f"{operation}: {what} not seen within {timeout_s:g} s")
             await asyncio.sleep(_POLL_S)
@@ -326,18 +309,21 @@ class MavsdkLink:
     # ------------------------------------------------------------------ operations
     async def wait_ready(self, timeout_s: float) -> None:
         """Wait for global position, home and PX4's arming checks (health)."""
-        tel, _, _ = self._plugins("wait_ready")
+        tel, _, _ = self._plugins("wait_ready", heard=False)
         deadline = self._clock() + timeout_s
         missing = ["telemetry"]
         while True:
+            if self._closed:
+                raise LinkLost("wait_ready: link closed")
             left = deadline - self._clock()
             with contextlib.suppress(CommandTimeout, CommandDenied):
                 h = await self._call("wait_ready: health", tel.health(), min(max(left, 0.1), 2.0))
                 checks = (
+                    (self.healthy, "heartbeat"),
                     (h.is_global_position_ok, "global position"),
                     (h.is_home_position_ok, "home position"),
                     (h.is_armable, "pre-arm checks (armable)"),
-                    (self._latest is not None, "position telemetry"),
+                    (self._state.latest is not None, "position telemetry"),
                 )
                 missing = [name for ok, name in checks if not ok]
             if not missing:
@@ -348,51 +334,86 @@ class MavsdkLink:
 
     async def arm(self) -> None:
         _, action, _ = self._plugins("arm")
-        await self._call("arm", action.arm())
+        await self._call("arm", action.arm(), command=ARM_DISARM)
         await self._until("arm", lambda: self._state.armed, self._settings.mode_timeout_s, "armed")
 
     async def disarm(self) -> None:
         _, action, _ = self._plugins("disarm")
         deadline = self._clock() + self._settings.command_timeout_s
-        await self._leave_velocity_control("disarm", deadline)
-        await self._call("disarm", action.disarm(), deadline - self._clock())
+        await self._leave_velocity_control("disarm", deadline, stop_offboard=True)
+        await self._call("disarm", action.disarm(), deadline - self._clock(), ARM_DISARM)
         await self._until(
             "disarm", lambda: not self._state.armed, self._settings.mode_timeout_s, "disarmed"
         )
 
     async def takeoff(self, altitude_m: float) -> None:
-        """Set MIS_TAKEOFF_ALT, take off, return once within altitude_tolerance_m of it."""
+        """Take off to ``altitude_m`` (via MIS_TAKEOFF_ALT, put back afterwards, also when
+        the takeoff fails); returns once within altitude_tolerance_m of it."""
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             raise ValueError(f"takeoff altitude must be a positive number, got {altitude_m}")
         _, action, _ = self._plugins("takeoff")
         deadline = self._clock() + self._settings.command_timeout_s
-        await self._leave_velocity_control("takeoff", deadline)
-        await self._call(
-            "takeoff: set altitude",
-            action.set_takeoff_altitude(altitude_m),
+        await self._leave_velocity_control("takeoff", deadline, stop_offboard=False)
+        previous = await self._call(
+            "takeoff: read MIS_TAKEOFF_ALT",
+            action.get_takeoff_altitude(),
             deadline - self._clock(),
+            TAKEOFF,
         )
-        await self._call("takeoff", action.takeoff(), deadline - self._clock())
-        tol = self._settings.altitude_tolerance_m
-        await self._until(
-            "takeoff",
-            lambda: abs(self._state.alt_rel_m - altitude_m) <= tol,
-            self._settings.takeoff_timeout_s,
-            f"altitude {altitude_m:g} m +- {tol:g} m",
-        )
-
-    async def set_guided(self) -> None:
-        """PX4 OFFBOARD: setpoints first (zero until the controller sets one), then start."""
-        _, _, offboard = self._plugins("set_guided")
-        deadline = self._clock() + self._settings.command_timeout_s
-        self._streaming.set()
         try:
             await self._call(
-                "set_guided: first setpoint", offboard.set_velocity_ned(self._setpoint())
+                "takeoff: set MIS_TAKEOFF_ALT",
+                action.set_takeoff_altitude(altitude_m),
+                deadline - self._clock(),
+                TAKEOFF,
+            )
+            await self._call("takeoff", action.takeoff(), deadline - self._clock(), TAKEOFF)
+            tol = self._settings.altitude_tolerance_m
+            await self._until(
+                "takeoff",
+                lambda: abs(self._state.alt_rel_m - altitude_m) <= tol,
+                self._settings.takeoff_timeout_s,
+                f"altitude {altitude_m:g} m +- {tol:g} m",
+            )
+        finally:
+            await self._restore_takeoff_altitude(action, previous)
+
+    async def _restore_takeoff_altitude(self, action: ActionAsync, previous: float) -> None:
+        """Put MIS_TAKEOFF_ALT back; a failure is logged, never raised over the takeoff's."""
+        if not self.healthy:  # closed or silent: a write would only wait for its timeout
+            log.warning("%s: MIS_TAKEOFF_ALT not restored to %g (link down)", self._url, previous)
+            return
+        try:
+            await self._call(
+                "takeoff: restore MIS_TAKEOFF_ALT", action.set_takeoff_altitude(previous)
+            )
+        except VehicleError as e:
+            log.warning("%s: MIS_TAKEOFF_ALT not restored to %g: %s", self._url, previous, e)
+
+    async def set_guided(self) -> None:
+        """PX4 OFFBOARD: setpoints first (zero until the controller sets one), then start.
+
+        The yaw is the heading at this moment, held while in velocity control (NotReady
+        while the vehicle has not reported a heading).
+        """
+        _, _, offboard = self._plugins("set_guided")
+        heading = self._state.heading_deg
+        if not math.isfinite(heading):
+            raise NotReady("set_guided: no heading from the vehicle yet")
+        deadline = self._clock() + self._settings.command_timeout_s
+        self._guard.reset()
+        self._stream.ensure_thread()
+        self._stream.begin(yaw_deg=heading)
+        try:
+            await self._call(
+                "set_guided: first setpoint",
+                asyncio.to_thread(self._stream.send_now),
+                deadline - self._clock(),
+                _SETPOINT,
             )
             self._mavsdk_resending = True
             await self._call(
-                "set_guided: offboard start", offboard.start(), deadline - self._clock()
+                "set_guided: offboard start", offboard.start(), deadline - self._clock(), SET_MODE
             )
             await self._until(
                 "set_guided",
@@ -401,119 +422,151 @@ class MavsdkLink:
                 "OFFBOARD mode",
             )
         except BaseException:
+            self._stream.end()
             self._guard.reset()
-            self._streaming.clear()
             if self._mavsdk_resending:  # MAVSDK repeats the last setpoint: make it zero
                 with contextlib.suppress(VehicleError):
-                    await self._call("set_guided: zero", asyncio.to_thread(self._send, _ZERO, True))
+                    await self._call(
+                        "set_guided: zero", asyncio.to_thread(self._stream.send_now, ZERO)
+                    )
             raise
+        self._stream.entered()
 
     def set_velocity_enu(self, east: float, north: float, up: float) -> None:
+        if self._stream.control_lost:
+            return  # someone else has the vehicle: ignored until set_guided()
         self._guard.set(east, north, up)
 
     async def hold(self) -> None:
-        await self._mode_command("hold", lambda a: a.hold(), {FlightMode.HOLD})
+        await self._mode_command("hold", SET_MODE, lambda a: a.hold(), {FlightMode.HOLD})
 
     async def land(self) -> None:
-        await self._mode_command("land", lambda a: a.land(), {FlightMode.LAND})
+        await self._mode_command("land", LAND, lambda a: a.land(), {FlightMode.LAND})
 
     async def rtl(self) -> None:
         modes = {FlightMode.RTL, FlightMode.LAND}
-        await self._mode_command("rtl", lambda a: a.return_to_launch(), modes)
+        await self._mode_command("rtl", RTL, lambda a: a.return_to_launch(), modes)
 
     async def _mode_command(
         self,
         operation: str,
+        name: str,
         command: Callable[[ActionAsync], Awaitable[Any]],
         modes: set[FlightMode],
     ) -> None:
         _, action, _ = self._plugins(operation)
         deadline = self._clock() + self._settings.command_timeout_s
-        await self._leave_velocity_control(operation, deadline)
-        await self._call(operation, command(action), deadline - self._clock())
+        # hold: Offboard.stop() is itself the change to Hold; land/rtl go straight there
+        hold = FlightMode.HOLD in modes
+        await self._leave_velocity_control(operation, deadline, stop_offboard=hold)
+        await self._call(operation, command(action), deadline - self._clock(), name)
         await self._until(
             operation,
             # landing may be over (disarmed, back in Hold) before the mode is seen
-            lambda: self._state.mode in modes or (operation != "hold" and not self._state.armed),
+            lambda: self._state.mode in modes or (not hold and not self._state.armed),
             self._settings.mode_timeout_s,
             "/".join(sorted(m.name for m in modes)) + " mode",
         )
 
-    async def _leave_velocity_control(self, operation: str, deadline: float) -> None:
-        """Stop our stream, zero MAVSDK's repeated setpoint and stop it.
+    async def _leave_velocity_control(
+        self, operation: str, deadline: float, stop_offboard: bool
+    ) -> None:
+        """Stop our stream and zero what MAVSDK may still repeat; then, only with
+        ``stop_offboard`` and while telemetry shows OFFBOARD, Offboard.stop() (= Hold).
 
-        Offboard.stop() also switches PX4 to Hold, so land/rtl brake first and then go on.
+        Out of OFFBOARD (a pilot or failsafe chose the mode, or we are about to) the mode is
+        left alone: MAVSDK stops repeating by itself once a heartbeat shows PX4 out of
+        OFFBOARD (and 3 s after the start), and repeats only the zero until then.
         """
+        self._stream.end()
         self._guard.reset()
-        self._streaming.clear()
-        if not self._mavsdk_resending or self._offboard is None:
-            return
         offboard = self._offboard
+        if not self._mavsdk_resending or offboard is None:
+            return
         await self._call(
             f"{operation}: zero setpoint",
-            asyncio.to_thread(self._send, _ZERO, True),
+            asyncio.to_thread(self._stream.send_now, ZERO),
             deadline - self._clock(),
+            _SETPOINT,
         )
+        if not (stop_offboard and self._state.mode is FlightMode.GUIDED):
+            return
         try:
             await self._call(
-                f"{operation}: offboard stop", offboard.stop(), deadline - self._clock()
+                f"{operation}: offboard stop", offboard.stop(), deadline - self._clock(), SET_MODE
             )
         except CommandDenied as e:  # the zero is being re-sent: safe; go on with ``operation``
             log.warning("%s: %s", self._url, e)
             return
         self._mavsdk_resending = False
 
-    # ------------------------------------------------------------------ setpoint stream
-    def _setpoint(self, velocity: Enu | None = None) -> VelocityNedYaw:
-        v = self._guard.current() if velocity is None else velocity
-        ned = enu_to_ned(*v)
-        yaw = self._state.heading_deg
-        return VelocityNedYaw(ned.north, ned.east, ned.down, yaw if math.isfinite(yaw) else 0.0)
-
-    def _send(self, velocity: Enu | None, force: bool = False) -> None:
-        """One setpoint (the guard's when ``velocity`` is None), from a thread; raises."""
-        with self._send_lock:
-            offboard = self._offboard
-            if offboard is not None and (force or self._streaming.is_set()):
-                offboard._plugin.set_velocity_ned(self._setpoint(velocity))  # sync, thread-safe
-
-    def _stream(self) -> None:
-        period = 1.0 / self._settings.setpoint_rate_hz
-        due = time.monotonic()
-        while not self._stop.wait(max(0.0, due - time.monotonic())):
-            due = max(due + period, time.monotonic())  # late (stall): no catch-up burst
+    # ------------------------------------------------------------------ supervision
+    async def _supervise(self) -> None:
+        """Watch the setpoint thread: dead, or no setpoint out for longer than the guard's
+        timeout (MAVSDK would repeat the last one): zero and Hold from the loop."""
+        limit = self._settings.setpoint_timeout_s + 0.5
+        while not self._closed:
+            await asyncio.sleep(_SUPERVISE_S)
             try:
-                self._send(None)
-            except MavsdkError as e:
-                log.debug("%s: setpoint not sent: %s", self._url, e)
+                why = self._stream.failure(limit)
+                if why is not None and not self._closed:
+                    await self._stream_failed(why)
+            except Exception:  # the supervisor must outlive any one failure
+                log.exception("%s: setpoint supervisor", self._url)
+
+    async def _stream_failed(self, why: str) -> None:
+        log.error("%s: %s while streaming: zero velocity and Hold", self._url, why)
+        self._stream.lose_control(why)
+        offboard = self._offboard
+        if offboard is None:
+            return
+        with contextlib.suppress(VehicleError):  # the async plugin, not the stream's path
+            zero = self._stream.setpoint(ZERO)
+            await self._call(
+                "stream failure: zero", offboard.set_velocity_ned(zero), None, _SETPOINT
+            )
+        if self._state.mode is FlightMode.GUIDED:
+            try:
+                await self._call("stream failure: hold", offboard.stop(), command=SET_MODE)
+                self._mavsdk_resending = False
+            except VehicleError as e:
+                log.error("%s: %s", self._url, e)
 
     # ------------------------------------------------------------------ teardown
     async def close(self) -> None:
-        """Stop the stream (PX4 holds), end subscriptions, destroy plugins, then Mavsdk."""
+        """Leave velocity control (Hold only if still in OFFBOARD), end subscriptions,
+        destroy plugins, then Mavsdk; within command_timeout_s + 3 s. Waits that are still
+        running end with LinkLost. Idempotent."""
         if self._closed:
             return
         self._closed = True
-        if self._mavsdk_resending and self._connected:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self._settings.command_timeout_s + _CLOSE_SLACK_S
+        heard = self._clock() - self._state.heard_at <= self._settings.heartbeat_timeout_s
+        if self._mavsdk_resending and self._state.connected and heard:
             with contextlib.suppress(VehicleError):
-                await self._leave_velocity_control("close", self._clock() + 2.0)
-        self._connected = False
+                await self._leave_velocity_control(
+                    "close", self._clock() + self._settings.command_timeout_s, stop_offboard=True
+                )
+        self._state.connected = False
         self._guard.reset()
-        self._streaming.clear()
-        self._stop.set()
-        if self._thread is not None:
-            await asyncio.to_thread(self._thread.join, 5.0)
+        self._stream.stop()
         for task in list(self._tasks):
             task.cancel()
-        await asyncio.gather(*self._tasks, return_exceptions=True)
+        if self._tasks:
+            await asyncio.wait(self._tasks, timeout=max(0.1, deadline - loop.time()))
+        while not self._stream.release() and loop.time() < deadline:
+            await asyncio.sleep(_POLL_S)
         if self._inflight:  # MAVSDK's own timeouts end these within a few seconds
-            await asyncio.wait(self._inflight, timeout=self._settings.command_timeout_s + 5.0)
+            await asyncio.wait(self._inflight, timeout=max(0.0, deadline - loop.time()))
         plugins = [p for p in (self._telemetry, self._action, self._offboard) if p is not None]
         self._telemetry = self._action = self._offboard = None
-        if self._inflight or (self._thread is not None and self._thread.is_alive()):
+        running = any(not f.done() for f in (*self._inflight, *self._tasks))
+        if running or not self._stream.release():
             log.error("%s: MAVSDK calls still running; leaking the instance", self._url)
         elif self._mavsdk is not None:
             for plugin in plugins:
                 plugin.destroy()
             self._mavsdk.destroy()
         self._mavsdk = self._system = None
-        self._broadcast.close()
+        self._follower.broadcast.close()

@@ -27,6 +27,7 @@ class CopterMode(enum.IntEnum):
     POSHOLD = 16
     BRAKE = 17
     SMART_RTL = 21
+    AUTO_RTL = 27
 
 
 class Px4Main(enum.IntEnum):
@@ -60,6 +61,7 @@ _COPTER = {
     CopterMode.BRAKE: FlightMode.HOLD,
     CopterMode.RTL: FlightMode.RTL,
     CopterMode.SMART_RTL: FlightMode.RTL,
+    CopterMode.AUTO_RTL: FlightMode.RTL,
     CopterMode.LAND: FlightMode.LAND,
     CopterMode.AUTO: FlightMode.MISSION,
     CopterMode.STABILIZE: FlightMode.MANUAL,
@@ -85,7 +87,8 @@ _PX4_MAIN = {
 }
 
 # what the link asks for when it wants a mode (hold: BRAKE needs no RC input on a real
-# ArduCopter, unlike LOITER, so a companion-computer hold never depends on a transmitter)
+# ArduCopter, unlike LOITER, so a companion-computer hold never depends on a transmitter;
+# like GUIDED it needs a position estimate, and on the ground it does not hold spun up)
 REQUEST = {
     Autopilot.ARDUPILOT: {
         FlightMode.GUIDED: int(CopterMode.GUIDED),
@@ -117,9 +120,12 @@ def decode(autopilot: Autopilot, custom_mode: int) -> FlightMode:
     return FlightMode.UNKNOWN
 
 
+CUSTOM_MODE_ENABLED = 1.0  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, DO_SET_MODE param1
+
+
 def set_mode_params(autopilot: Autopilot, custom_mode: int) -> tuple[float, float, float]:
     """MAV_CMD_DO_SET_MODE params 1-3 for a custom mode (base flag, then the numbers)."""
-    custom_flag = 1.0  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    custom_flag = CUSTOM_MODE_ENABLED
     if autopilot is Autopilot.PX4:
         return custom_flag, float((custom_mode >> 16) & 0xFF), float((custom_mode >> 24) & 0xFF)
     return custom_flag, float(custom_mode), 0.0

@@ -3,11 +3,15 @@
 Transport and codec come from pymavlink (``mavutil.mavlink_connection``: UDP, TCP,
 serial); reading is event-driven on the asyncio loop (``add_reader`` on the link's file
 descriptor), so one process can drive many vehicles without a thread each. MAVLink 2
-only: ``MAVLINK20`` is set for the process before pymavlink is imported (pymavlink itself
-sets it the moment it hears a MAVLink 2 packet, so this only removes a race).
+only: importing this module sets ``MAVLINK20`` for the whole process before pymavlink is
+imported (pymavlink itself sets it the moment it hears a MAVLink 2 packet, so this only
+removes a race; a process-wide side effect, on purpose and only here).
 
-The agent talks to its vehicle with the vehicle's system id and the onboard computer's
-component id (191), distinct from the autopilot's (1).
+The agent talks as the vehicle's system id with the onboard computer's component id
+(191), distinct from the autopilot's (1). Leaving velocity control always streams zero
+velocity until the new mode is confirmed, so no autopilot coasts on a stale setpoint;
+when someone else (pilot, failsafe) takes the vehicle out of GUIDED/OFFBOARD the stream
+stops at once and stays off until ``set_guided()`` is called again.
 """
 
 from __future__ import annotations
@@ -18,17 +22,20 @@ import logging
 import math
 import os
 from collections import Counter
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Coroutine
+from typing import Any
 
-from swarmctl.geo import enu_to_ned, geodetic_to_enu, ned_to_enu
+from swarmctl.geo import enu_to_ned
 from swarmctl.vehicle import modes
 from swarmctl.vehicle.link import Broadcast, Clock, SetpointGuard
+from swarmctl.vehicle.mavlink_commands import CommandSender, Waiters
+from swarmctl.vehicle.mavlink_telemetry import KEPT as _KEPT
+from swarmctl.vehicle.mavlink_telemetry import telemetry_from
 from swarmctl.vehicle.types import (
     Autopilot,
     CommandDenied,
     CommandTimeout,
     FlightMode,
-    LandedState,
     LinkLost,
     LinkSettings,
     NoHeartbeat,
@@ -42,8 +49,9 @@ from pymavlink import mavutil  # must see MAVLINK20 first
 
 M = mavutil.mavlink
 _log = logging.getLogger(__name__)
+COMPONENT = M.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 
-VELOCITY_ONLY = (
+VELOCITY_ONLY = (  # ignore position, acceleration, yaw and yaw rate: 0b0000_1101_1100_0111
     M.POSITION_TARGET_TYPEMASK_X_IGNORE
     | M.POSITION_TARGET_TYPEMASK_Y_IGNORE
     | M.POSITION_TARGET_TYPEMASK_Z_IGNORE
@@ -57,29 +65,13 @@ _AUTOPILOTS = {
     M.MAV_AUTOPILOT_ARDUPILOTMEGA: Autopilot.ARDUPILOT,
     M.MAV_AUTOPILOT_PX4: Autopilot.PX4,
 }
-_LANDED = {
-    M.MAV_LANDED_STATE_ON_GROUND: LandedState.ON_GROUND,
-    M.MAV_LANDED_STATE_IN_AIR: LandedState.IN_AIR,
-    M.MAV_LANDED_STATE_TAKEOFF: LandedState.TAKING_OFF,
-    M.MAV_LANDED_STATE_LANDING: LandedState.LANDING,
-}
 _STREAMS = (  # message, rate in Hz (None: the telemetry rate)
     (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, None),
     (M.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
     (M.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0),
     (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
 )
-_RETRY_S = 0.5  # COMMAND_LONG resend period while no ACK came back
-
-
-def _result_name(result: int) -> str:
-    entry = M.enums["MAV_RESULT"].get(result)
-    return entry.name.removeprefix("MAV_RESULT_") if entry else str(result)
-
-
-def _command_name(command: int) -> str:
-    entry = M.enums["MAV_CMD"].get(command)
-    return entry.name.removeprefix("MAV_CMD_") if entry else str(command)
+_DEAD_WAKEUPS = 50  # readable with nothing to read this many times in a row: EOF
 
 
 class PymavlinkLink:
@@ -90,17 +82,19 @@ class PymavlinkLink:
         self._broadcast = Broadcast()
         self._conn: mavutil.mavfile | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._tasks: list[asyncio.Task[None]] = []
+        self._tasks: set[asyncio.Task[Any]] = set()
         self._stream_task: asyncio.Task[None] | None = None
-        self._acks: dict[int, asyncio.Future[int]] = {}
-        self._command_locks: dict[int, asyncio.Lock] = {}  # ACKs name only the command
-        self._in_progress: set[int] = set()  # commands the autopilot said it is working on
-        self._watchers: list[tuple[Callable[[], bool], asyncio.Future[None]]] = []
-        self._autopilot, self._sysid = Autopilot.OTHER, 0
+        self._own_mode_change = False  # we are changing the mode: not GUIDED is expected
+        self._commands = CommandSender(self._send_command, clock)
+        self._waiters = Waiters()
+        self._operation = asyncio.Lock()  # one flight operation at a time
+        self._autopilot, self._sysid = Autopilot.OTHER, settings.vehicle_sysid or 0
+        self._known = False  # heard our autopilot at least once
         self._last_heartbeat_s = -math.inf
-        self._msgs: dict[str, object] = {}  # latest message of each type we use
+        self._msgs: dict[str, Any] = {}  # latest message of each type we use
         self._latest: Telemetry | None = None
-        self.counters: Counter[str] = Counter()  # bad data, other systems, ...
+        self._empty_wakeups = 0
+        self.counters: Counter[str] = Counter()
 
     # --- identity and state ------------------------------------------------------------
     @property
@@ -120,6 +114,10 @@ class PymavlinkLink:
         return self._clock() - self._last_heartbeat_s <= self._settings.heartbeat_timeout_s
 
     @property
+    def streaming(self) -> bool:
+        return self._stream_task is not None
+
+    @property
     def mode(self) -> FlightMode:
         hb = self._msgs.get("HEARTBEAT")
         return modes.decode(self._autopilot, hb.custom_mode) if hb else FlightMode.UNKNOWN
@@ -130,32 +128,26 @@ class PymavlinkLink:
         return bool(hb and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
 
     @property
-    def streaming(self) -> bool:
-        return self._stream_task is not None
+    def airborne(self) -> bool:
+        ext, gpi = self._msgs.get("EXTENDED_SYS_STATE"), self._msgs.get("GLOBAL_POSITION_INT")
+        if ext is not None and ext.landed_state != M.MAV_LANDED_STATE_UNDEFINED:
+            return ext.landed_state != M.MAV_LANDED_STATE_ON_GROUND
+        return bool(gpi and gpi.relative_alt > 1000)  # no landed state: above 1 m
 
     # --- connection ----------------------------------------------------------------------
     async def connect(self, timeout_s: float) -> None:
         """Open the transport and wait for the autopilot; on failure nothing stays open."""
+        if self._conn is not None:
+            raise VehicleError(f"{self._device}: already connected")
         self._loop = asyncio.get_running_loop()
         deadline = self._clock() + timeout_s
-        try:
-            self._conn = await asyncio.wait_for(
-                asyncio.to_thread(
-                    mavutil.mavlink_connection,
-                    self._device,
-                    source_system=255,
-                    source_component=M.MAV_COMP_ID_ONBOARD_COMPUTER,
-                ),
-                timeout_s,
-            )
-        except (OSError, TimeoutError, ValueError) as err:
-            raise VehicleError(f"cannot open {self._device}: {err}") from None
+        self._conn = await self._open(timeout_s)
         self._loop.add_reader(self._conn.fd, self._on_readable)
-        self._tasks.append(asyncio.create_task(self._heartbeats()))
+        self._spawn(self._heartbeats())
         try:
             remaining = max(0.0, deadline - self._clock())
             try:
-                await self._until(lambda: self._sysid != 0, remaining, "heartbeat")
+                await self._waiters.until(lambda: self._known, remaining, "heartbeat")
             except CommandTimeout:
                 raise NoHeartbeat(
                     f"{self._device}: no autopilot heartbeat within {timeout_s:g} s"
@@ -165,8 +157,30 @@ class PymavlinkLink:
         except VehicleError:
             await self.close()
             raise
-        self._conn.mav.srcSystem = self._sysid  # the vehicle's id, the companion's component
-        await self._request_streams()
+        self._spawn(self._request_streams())  # in the background: connect is done
+
+    async def _open(self, timeout_s: float) -> mavutil.mavfile:
+        """mavlink_connection in a thread (TCP and serial opens block); one that opens
+        after we gave up is closed, not leaked."""
+        loop = asyncio.get_running_loop()
+        opening = loop.run_in_executor(
+            None,
+            lambda: mavutil.mavlink_connection(
+                self._device, source_system=self._sysid, source_component=COMPONENT
+            ),
+        )
+        try:
+            return await asyncio.wait_for(asyncio.shield(opening), timeout_s)
+        except (OSError, TimeoutError, ValueError) as err:
+            opening.add_done_callback(
+                lambda f: f.result().close() if not f.cancelled() and not f.exception() else None
+            )
+            raise VehicleError(f"cannot open {self._device}: {err or 'timed out'}") from None
+
+    def _spawn(self, coro: Coroutine[Any, Any, Any]) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
 
     async def _request_streams(self) -> None:
         """Ask for the rates we need; an autopilot that refuses keeps its defaults."""
@@ -180,9 +194,8 @@ class PymavlinkLink:
 
     async def _request_home(self) -> None:
         with contextlib.suppress(CommandDenied, CommandTimeout):
-            await self._command(
-                M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, timeout=1.5
-            )
+            home = M.MAVLINK_MSG_ID_HOME_POSITION
+            await self._command(M.MAV_CMD_REQUEST_MESSAGE, home, timeout=1.5)
 
     async def wait_ready(self, timeout_s: float) -> None:
         deadline = self._clock() + timeout_s
@@ -195,7 +208,7 @@ class PymavlinkLink:
                 raise NotReady(f"not ready after {timeout_s:g} s: {', '.join(missing)}")
             if "home position" in missing and self._clock() > next_home_request:
                 next_home_request = self._clock() + 2.0
-                self._tasks.append(asyncio.create_task(self._request_home()))
+                self._spawn(self._request_home())
             await asyncio.sleep(0.1)
 
     def _not_ready(self) -> list[str]:
@@ -216,154 +229,150 @@ class PymavlinkLink:
         return missing
 
     async def close(self) -> None:
-        await self._stop_stream()
-        for task in self._tasks:
+        if self._stream_task is not None and self._conn is not None and self.healthy:
+            self._guard.reset()  # a few zero setpoints first: stop, do not coast
+            await asyncio.sleep(3.0 / self._settings.setpoint_rate_hz)
+        self._cancel_stream()
+        self._commands.close()
+        self._waiters.close()
+        for task in list(self._tasks):
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
-        self._tasks.clear()
         if self._conn is not None:
             if self._loop is not None:
                 self._loop.remove_reader(self._conn.fd)
             self._conn.close()
             self._conn = None
-        for _, fut in self._watchers:
-            if not fut.done():
-                fut.cancel()
         self._broadcast.close()
 
     # --- flying ------------------------------------------------------------------------
     async def set_guided(self) -> None:
-        self._guard.reset()
-        self._start_stream()  # PX4 accepts OFFBOARD only while setpoints arrive
-        if self._autopilot is Autopilot.PX4 and self.mode is not FlightMode.GUIDED:
-            await asyncio.sleep(3.0 / self._settings.setpoint_rate_hz)
-        await self._set_mode(FlightMode.GUIDED)
+        async with self._operation:
+            self._guard.reset()
+            started = self._stream_task is None
+            self._own_mode_change = True
+            self._start_stream()  # PX4 accepts OFFBOARD only while setpoints arrive
+            try:
+                if self._autopilot is Autopilot.PX4 and self.mode is not FlightMode.GUIDED:
+                    await asyncio.sleep(0.5)  # half a second of setpoints, even over a lossy radio
+                await self._set_mode(FlightMode.GUIDED, retry_rejected=True)
+            except BaseException:
+                if started:
+                    self._cancel_stream()
+                raise
+            finally:
+                self._own_mode_change = False
 
     async def arm(self) -> None:
         """Arm; an ArduCopter is put in GUIDED first (companion computers arm there, and
         its GUIDED takeoff needs it)."""
-        if self._autopilot is Autopilot.ARDUPILOT and self.mode is not FlightMode.GUIDED:
-            await self._set_mode(FlightMode.GUIDED)
-        await self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        await self._until(lambda: self.armed, self._settings.mode_timeout_s, "armed")
+        async with self._operation:
+            if self._autopilot is Autopilot.ARDUPILOT and self.mode is not FlightMode.GUIDED:
+                await self._set_mode(FlightMode.GUIDED)
+            await self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            await self._until(lambda: self.armed, self._settings.mode_timeout_s, "armed")
 
     async def disarm(self) -> None:
-        await self._stop_stream()
-        await self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
-        await self._until(lambda: not self.armed, self._settings.mode_timeout_s, "disarmed")
+        async with self._operation:
+            self._guard.reset()  # zeros while we ask; the stream stops only if it worked
+            await self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+            await self._until(lambda: not self.armed, self._settings.mode_timeout_s, "disarmed")
+            self._cancel_stream()
 
     async def takeoff(self, altitude_m: float) -> None:
         if not (math.isfinite(altitude_m) and altitude_m > 0):
             raise ValueError(f"takeoff altitude must be a positive number, got {altitude_m}")
-        await self._stop_stream()
-        nan = math.nan
-        if self._autopilot is Autopilot.ARDUPILOT:  # GUIDED takeoff, altitude above home
-            if self.mode is not FlightMode.GUIDED:
-                await self._set_mode(FlightMode.GUIDED)
-            await self._command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, 0, 0, altitude_m)
-        else:  # PX4 takes param7 as AMSL; NaN elsewhere means "current"
-            home = self._msgs.get("HOME_POSITION")
-            if home is None:
-                raise NotReady("takeoff: home position unknown")
-            amsl = home.altitude / 1000.0 + altitude_m
-            await self._command(M.MAV_CMD_NAV_TAKEOFF, nan, 0, 0, nan, nan, nan, amsl)
-        target = altitude_m - self._settings.altitude_tolerance_m
-        await self._until(
-            lambda: self._latest is not None and self._latest.altitude_rel_m >= target,
-            self._settings.takeoff_timeout_s,
-            f"climb to {altitude_m:g} m",
-        )
+        async with self._operation:
+            if self.airborne:
+                raise CommandDenied("NAV_TAKEOFF", "DENIED", "already in the air")
+            self._cancel_stream()  # a velocity setpoint would abort a GUIDED takeoff
+            nan = math.nan
+            if self._autopilot is Autopilot.ARDUPILOT:  # GUIDED takeoff, altitude above home
+                if self.mode is not FlightMode.GUIDED:
+                    await self._set_mode(FlightMode.GUIDED)
+                await self._command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, 0, 0, altitude_m)
+            else:  # PX4 takes param7 as AMSL: from where the vehicle stands now, not the
+                gpi = self._msgs.get("GLOBAL_POSITION_INT")  # boot-time home altitude
+                if gpi is None:
+                    raise NotReady("takeoff: no position yet")
+                amsl = gpi.alt / 1000.0 + altitude_m
+                await self._command(M.MAV_CMD_NAV_TAKEOFF, nan, 0, 0, nan, nan, nan, amsl)
+            target = altitude_m - self._settings.altitude_tolerance_m
+            await self._until(
+                lambda: self._latest is not None and self._latest.altitude_rel_m >= target,
+                self._settings.takeoff_timeout_s,
+                f"climb to {altitude_m:g} m",
+            )
 
     def set_velocity_enu(self, east: float, north: float, up: float) -> None:
         self._guard.set(east, north, up)
 
     async def hold(self) -> None:
-        await self._stop_stream()
-        await self._set_mode(FlightMode.HOLD)
+        await self._leave_velocity_control(FlightMode.HOLD)
 
     async def land(self) -> None:
-        await self._stop_stream()
-        await self._set_mode(FlightMode.LAND)
+        await self._leave_velocity_control(FlightMode.LAND)
 
     async def rtl(self) -> None:
-        await self._stop_stream()
-        await self._set_mode(FlightMode.RTL)
+        await self._leave_velocity_control(FlightMode.RTL)
+
+    async def _leave_velocity_control(self, mode: FlightMode) -> None:
+        """Zero velocity until the autopilot shows ``mode``, then stop streaming. If the
+        change is refused the vehicle stays in GUIDED/OFFBOARD, stopped, still streaming."""
+        async with self._operation:
+            self._guard.reset()
+            self._own_mode_change = True
+            try:
+                await self._set_mode(mode)
+            finally:
+                self._own_mode_change = False
+            self._cancel_stream()
 
     def telemetry(self) -> AsyncIterator[Telemetry]:
         return self._broadcast.stream()
 
     # --- commands ----------------------------------------------------------------------
-    async def _command(self, command: int, *params: float, timeout: float | None = None) -> None:
-        """COMMAND_LONG until a final COMMAND_ACK; retried every 0.5 s; typed errors.
-
-        One at a time per command id, since a COMMAND_ACK names only the command.
-        """
-        lock = self._command_locks.setdefault(command, asyncio.Lock())
-        async with lock:
-            await self._command_once(command, params, timeout)
-
-    async def _command_once(
-        self, command: int, params: tuple[float, ...], timeout: float | None
-    ) -> None:
-        name = _command_name(command)
+    def _send_command(self, command: int, confirmation: int, params: tuple[float, ...]) -> None:
         if self._conn is None:
-            raise VehicleError(f"{name}: link not connected")
-        if not self.healthy:
-            raise LinkLost(f"{name}: no heartbeat for {self._settings.heartbeat_timeout_s:g} s")
-        timeout = timeout or self._settings.command_timeout_s
-        p = [*params, *([0.0] * (7 - len(params)))]
-        fut: asyncio.Future[int] = asyncio.get_running_loop().create_future()
-        self._acks[command] = fut
-        deadline = self._clock() + timeout
-        try:
-            for confirmation in range(256):
-                if fut.done() or self._clock() >= deadline:
-                    break
-                if command not in self._in_progress:
-                    self._conn.mav.command_long_send(self._sysid, 1, command, confirmation, *p)
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(
-                        asyncio.shield(fut), min(_RETRY_S, deadline - self._clock())
-                    )
-        finally:
-            self._acks.pop(command, None)
-            self._in_progress.discard(command)
-        if not fut.done():
-            fut.cancel()
-            raise CommandTimeout(f"{name}: no answer within {timeout:g} s")
-        if fut.result() != M.MAV_RESULT_ACCEPTED:
-            raise CommandDenied(name, _result_name(fut.result()))
+            raise LinkLost("link closed")
+        self._conn.mav.command_long_send(self._sysid, 1, command, confirmation, *params)
 
-    async def _set_mode(self, mode: FlightMode) -> None:
+    async def _command(self, command: int, *params: float, timeout: float | None = None) -> None:
+        if self._conn is None:
+            raise LinkLost("link not connected")
+        if not self.healthy:
+            timeout_s = self._settings.heartbeat_timeout_s
+            raise LinkLost(f"no heartbeat for {timeout_s:g} s: command not sent")
+        await self._commands.run(command, params, timeout or self._settings.command_timeout_s)
+
+    async def _set_mode(self, mode: FlightMode, retry_rejected: bool = False) -> None:
         custom = modes.REQUEST[self._autopilot][mode]
-        await self._command(M.MAV_CMD_DO_SET_MODE, *modes.set_mode_params(self._autopilot, custom))
+        params = modes.set_mode_params(self._autopilot, custom)
+        deadline = self._clock() + self._settings.mode_timeout_s
+        while True:
+            try:
+                await self._command(M.MAV_CMD_DO_SET_MODE, *params)
+                break
+            except CommandDenied as refused:  # PX4: "not yet" while the offboard signal builds
+                if not (retry_rejected and refused.result == "TEMPORARILY_REJECTED"):
+                    raise
+                if self._clock() > deadline:
+                    raise
+                await asyncio.sleep(0.2)
         await self._until(lambda: self.mode is mode, self._settings.mode_timeout_s, f"mode {mode}")
 
-    async def _until(self, condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-        """Wait until ``condition`` holds, re-checked on every message (CommandTimeout)."""
-        if condition():
-            return
-        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-        entry = (condition, fut)
-        self._watchers.append(entry)
-        try:
-            await asyncio.wait_for(fut, timeout_s)
-        except TimeoutError:
-            raise CommandTimeout(f"{what}: not reached within {timeout_s:g} s") from None
-        finally:
-            with contextlib.suppress(ValueError):
-                self._watchers.remove(entry)
+    async def _until(self, condition, timeout_s: float, what: str) -> None:
+        await self._waiters.until(condition, timeout_s, what)
 
     # --- streaming and heartbeats ----------------------------------------------------------
     def _start_stream(self) -> None:
         if self._stream_task is None:
-            self._stream_task = asyncio.create_task(self._stream())
+            self._stream_task = asyncio.get_running_loop().create_task(self._stream())
 
-    async def _stop_stream(self) -> None:
+    def _cancel_stream(self) -> None:
         task, self._stream_task = self._stream_task, None
         if task is not None:
             task.cancel()
-            await asyncio.gather(task, return_exceptions=True)
         self._guard.reset()
 
     async def _stream(self) -> None:
@@ -395,7 +404,10 @@ class PymavlinkLink:
             await asyncio.sleep(next_at - loop.time())
 
     async def _heartbeats(self) -> None:
+        """1 Hz; from system id 0 until our vehicle is known, so that no autopilot takes
+        us for its ground station (ArduPilot watches SYSID_MYGCS, 255 by default)."""
         while self._conn is not None:
+            self._conn.mav.srcSystem = self._sysid
             self._conn.mav.heartbeat_send(
                 M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE
             )
@@ -403,76 +415,78 @@ class PymavlinkLink:
 
     # --- receiving -----------------------------------------------------------------------
     def _on_readable(self) -> None:
+        got = False
         while self._conn is not None:
             try:
                 msg = self._conn.recv_msg()
             except Exception:  # a transport or codec fault must not stop the loop
                 self.counters["receive_errors"] += 1
                 _log.debug("receive error on %s", self._device, exc_info=True)
-                return
+                break
             if msg is None:
-                return
-            self._dispatch(msg)
+                break
+            got = True
+            try:
+                self._dispatch(msg)
+            except Exception:  # one odd message must not drop the rest of the batch
+                self.counters["dispatch_errors"] += 1
+                _log.exception("message %s from %s", msg.get_type(), self._device)
+        self._empty_wakeups = 0 if got else self._empty_wakeups + 1
+        if self._empty_wakeups >= _DEAD_WAKEUPS and self._conn is not None:  # EOF: stop polling
+            _log.error("%s: transport closed by the other end", self._device)
+            if self._loop is not None:
+                self._loop.remove_reader(self._conn.fd)
+            self._last_heartbeat_s = -math.inf
+            self._waiters.fail(LinkLost(f"{self._device}: transport closed"))
 
-    def _dispatch(self, msg) -> None:
+    def _dispatch(self, msg: Any) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             self.counters["bad_data"] += 1
             return
-        if self._sysid and msg.get_srcSystem() != self._sysid:
-            self.counters["other_systems"] += 1
+        ours = msg.get_srcComponent() == 1 and (
+            not self._known or msg.get_srcSystem() == self._sysid
+        )
+        if not ours or (not self._known and kind != "HEARTBEAT"):
+            self.counters["other_sources"] += 1
             return
         if kind == "HEARTBEAT":
-            if msg.get_srcComponent() != 1 or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
-                return  # a GCS, camera or another companion on the link
-            if not self._sysid:
-                self._sysid = msg.get_srcSystem()
-                self._autopilot = _AUTOPILOTS.get(msg.autopilot, Autopilot.OTHER)
-            self._last_heartbeat_s = self._clock()
-            self._msgs[kind] = msg
-            if self._stream_task is not None and self.mode is not FlightMode.GUIDED:
-                self._guard.reset()  # someone else took over: do not resume a stale command
+            self._on_heartbeat(msg)
         elif kind == "COMMAND_ACK":
-            fut = self._acks.get(msg.command)
-            if fut is not None and not fut.done():
-                if msg.result == M.MAV_RESULT_IN_PROGRESS:
-                    self._in_progress.add(msg.command)
-                else:
-                    fut.set_result(msg.result)
-        elif kind in ("SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE", "HOME_POSITION"):
+            self._commands.on_ack(msg, self._sysid, COMPONENT)
+        elif kind in _KEPT:
             self._msgs[kind] = msg
         elif kind == "GLOBAL_POSITION_INT":
             self._msgs[kind] = msg
-            self._publish(msg)
-        self._wake_watchers()
+            if msg.lat != 0 or msg.lon != 0:  # (0, 0): no position yet, not a place
+                self._publish(msg)
+        self._waiters.check()
 
-    def _wake_watchers(self) -> None:
-        for condition, fut in list(self._watchers):
-            if not fut.done() and condition():
-                fut.set_result(None)
+    def _on_heartbeat(self, msg: Any) -> None:
+        if msg.autopilot == M.MAV_AUTOPILOT_INVALID:
+            return  # a GCS, camera or another companion on the link
+        if not self._known:
+            if self._sysid and msg.get_srcSystem() != self._sysid:
+                self.counters["other_sources"] += 1  # not the vehicle we were told to fly
+                return
+            self._sysid, self._known = msg.get_srcSystem(), True
+            self._autopilot = _AUTOPILOTS.get(msg.autopilot, Autopilot.OTHER)
+            if self._conn is not None:
+                self._conn.mav.srcSystem = self._sysid  # speak as the vehicle from now on
+        elif not self.healthy:  # back after a silence (reboot?): forget, ask again
+            _log.warning("%s: autopilot heard again after silence", self._device)
+            for kind in _KEPT:
+                self._msgs.pop(kind, None)
+            self._spawn(self._request_streams())
+        self._last_heartbeat_s = self._clock()
+        self._msgs["HEARTBEAT"] = msg
+        taken_over = self.mode is not FlightMode.GUIDED and not self._own_mode_change
+        if self._stream_task is not None and taken_over:  # a pilot or failsafe: let go
+            _log.warning("%s: left velocity control (%s)", self._device, self.mode)
+            self._cancel_stream()
 
-    def _publish(self, gpi) -> None:
-        status, gps, ext = (
-            self._msgs.get(k) for k in ("SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE")
-        )
-        battery = status.battery_remaining if status else -1
-        voltage = status.voltage_battery if status else 0xFFFF
-        self._latest = Telemetry(
-            time_s=self._clock(),
-            position=geodetic_to_enu(
-                gpi.lat / 1e7, gpi.lon / 1e7, gpi.alt / 1000.0, self._settings.origin
-            ),
-            altitude_rel_m=gpi.relative_alt / 1000.0,
-            velocity=ned_to_enu(gpi.vx / 100.0, gpi.vy / 100.0, gpi.vz / 100.0),
-            heading_deg=gpi.hdg / 100.0 if gpi.hdg != 0xFFFF else math.nan,
-            armed=self.armed,
-            mode=self.mode,
-            landed=_LANDED.get(ext.landed_state, LandedState.UNKNOWN)
-            if ext
-            else LandedState.UNKNOWN,
-            battery_remaining=battery / 100.0 if battery >= 0 else math.nan,
-            battery_voltage_v=voltage / 1000.0 if voltage != 0xFFFF else math.nan,
-            gps_fix=gps.fix_type if gps else 0,
-            satellites=gps.satellites_visible if gps else 0,
+    def _publish(self, gpi: Any) -> None:
+        self._latest = telemetry_from(
+            gpi, self._msgs, self.armed, self.mode, self._settings.origin, self._clock()
         )
         self._broadcast.publish(self._latest)

@@ -61,6 +61,7 @@ class Telemetry:
     battery_voltage_v: float  # NaN when unknown
     gps_fix: int  # GPS_FIX_TYPE: 3 = 3D fix
     satellites: int
+    vehicle_time_s: float = math.nan  # the autopilot's own clock (boot time), if it says
 
     @property
     def speed_h_m_s(self) -> float:
@@ -70,10 +71,10 @@ class Telemetry:
 Positive = Annotated[float, Meta(gt=0)]
 
 
-class LinkSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """How a link talks to its vehicle; defaults are safe for a multicopter swarm."""
+class LinkOptions(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How a link talks to its vehicle (the config's ``link`` section); defaults are safe
+    for a multicopter swarm."""
 
-    origin: GeoOrigin  # the fleet's shared ENU origin
     setpoint_rate_hz: Annotated[float, Meta(ge=10, le=50)] = 20.0  # >= 10 Hz, SPEC 5
     setpoint_timeout_s: Positive = 1.0  # stale controller -> zero velocity after this
     max_speed_m_s: Positive = 15.0  # horizontal clamp (S_max)
@@ -85,8 +86,22 @@ class LinkSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     mode_timeout_s: Positive = 5.0  # a mode change to show in the heartbeat
     altitude_tolerance_m: Positive = 0.5  # takeoff is done this close to the target
 
+
+class LinkSettings(LinkOptions, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The options plus what is particular to one vehicle of one fleet."""
+
+    origin: GeoOrigin  # the fleet's shared ENU origin
+    vehicle_sysid: Annotated[int, Meta(ge=1, le=255)] | None = None  # None: the first heard
+
     def __post_init__(self) -> None:
         GeoOrigin(*self.origin).check()
+
+    @classmethod
+    def of(
+        cls, options: LinkOptions, origin: GeoOrigin, vehicle_sysid: int | None = None
+    ) -> LinkSettings:
+        fields = {f: getattr(options, f) for f in options.__struct_fields__}
+        return cls(origin=origin, vehicle_sysid=vehicle_sysid, **fields)
 
 
 class VehicleError(Exception):

@@ -7,6 +7,7 @@ fast the vehicle flies, only that each behaviour happens before its deadline.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import os
 import signal
@@ -31,6 +32,7 @@ from swarmctl.vehicle.types import (
     CommandTimeout,
     FlightMode,
     LandedState,
+    LinkLost,
     LinkSettings,
     NoHeartbeat,
     NotReady,
@@ -93,9 +95,49 @@ def truth(fleet: FleetThread, i: int) -> dict[str, Any]:
             "speed_h": math.hypot(vel[0], vel[1]),
             "velocity_setpoint": ap.nav.velocity,
             "armed": ap.armed,
+            "yaw_deg": math.degrees(ap.kin.yaw) % 360.0,
+            "takeoff_alt": ap.params.get("MIS_TAKEOFF_ALT"),
         }
 
     return fleet.call(read)
+
+
+def switch_mode(fleet: FleetThread, i: int, behaviour: Behaviour) -> None:
+    """Someone else (an RC pilot, a failsafe) puts vehicle ``i`` in ``behaviour``'s mode."""
+
+    def switch() -> None:
+        ap = fleet.server.fleet.vehicles[i].ap
+        ap.set_behaviour(behaviour, fleet.server.clock(), checks=False)
+
+    fleet.call(switch)
+
+
+def set_yaw(fleet: FleetThread, i: int, yaw_deg: float) -> None:
+    """Turn vehicle ``i`` on the spot (as wind or a pilot's stick would)."""
+
+    def turn() -> None:
+        ap = fleet.server.fleet.vehicles[i].ap
+        ap.kin = dataclasses.replace(ap.kin, yaw=math.radians(yaw_deg))
+
+    fleet.call(turn)
+
+
+def yaw_error(a_deg: float, b_deg: float) -> float:
+    return abs((a_deg - b_deg + 180.0) % 360.0 - 180.0)
+
+
+class FailingSends:
+    """Stands in for MAVSDK's blocking Offboard plugin: the next send raises ``error``."""
+
+    def __init__(self, plugin: Any) -> None:
+        self.plugin = plugin
+        self.error: BaseException | None = None
+
+    def set_velocity_ned(self, setpoint: Any) -> Any:
+        if self.error is not None:
+            error, self.error = self.error, None
+            raise error
+        return self.plugin.set_velocity_ned(setpoint)
 
 
 def test_scheme_and_url() -> None:
@@ -115,7 +157,8 @@ def test_scheme_and_url() -> None:
 
 
 def test_flies_a_velocity_in_the_swarm_frame(mock_fleet, settings: LinkSettings) -> None:
-    """Vehicle 1 (home 5 m east of the fleet origin) flies east 2, north -1 m/s for 4 s.
+    """Vehicle 1 (home 5 m east of the fleet origin) flies east 2, north -1 m/s for 4 s,
+    holding the heading it had when velocity control began.
 
     Tolerance of the measured ground velocity, 0.3 m/s per axis: after 1.5 s the mock's
     first-order velocity lag (tau 0.25 s, 4 m/s^2) has settled to well under 1 %; what is
@@ -125,9 +168,11 @@ def test_flies_a_velocity_in_the_swarm_frame(mock_fleet, settings: LinkSettings)
 
     async def main() -> None:
         with mock_fleet(Personality.PX4, count=2) as fleet:
-            async with connected(fleet.ports[1], settings) as link:
-                assert link.system_id == 2
+            mine = msgspec.structs.replace(settings, vehicle_sysid=2)
+            async with connected(fleet.ports[1], mine) as link:
+                assert link.system_id == 2 and link.own_ids == (2, 191)  # onboard computer
                 await airborne(link, 4.0)
+                assert truth(fleet, 1)["takeoff_alt"] == 2.5  # MIS_TAKEOFF_ALT put back
                 t = link.latest
                 assert t is not None and t.armed and t.landed is not LandedState.ON_GROUND
                 # frame: swarm ENU about the fleet origin, not the vehicle's home/EKF origin
@@ -136,11 +181,15 @@ def test_flies_a_velocity_in_the_swarm_frame(mock_fleet, settings: LinkSettings)
                 assert abs(t.altitude_rel_m - 4.0) <= settings.altitude_tolerance_m + 0.1
                 assert t.gps_fix >= 3 and t.satellites > 0 and 0.5 < t.battery_remaining <= 1
 
+                set_yaw(fleet, 1, 90.0)  # facing east when velocity control begins
+                await until(lambda: yaw_error(link.latest.heading_deg, 90.0) < 1.5, 3.0, "east")
                 await link.set_guided()
+                set_yaw(fleet, 1, 180.0)  # pushed round: the latched heading brings it back
                 await fly(link, 2.0, -1.0, 1.5)
                 first = link.latest
                 await fly(link, 2.0, -1.0, 2.5)
                 last = link.latest
+                assert yaw_error(truth(fleet, 1)["yaw_deg"], 90.0) < 1.0
                 assert first is not None and last is not None
                 assert last.mode is FlightMode.GUIDED
                 dt = last.time_s - first.time_s
@@ -169,15 +218,24 @@ def test_flies_a_velocity_in_the_swarm_frame(mock_fleet, settings: LinkSettings)
                 await link.rtl()
                 await until(lambda: link.latest.mode is FlightMode.RTL, 2.0, "RTL in telemetry")
                 await link.land()
-                with pytest.raises(CommandDenied, match="disarm refused"):
+                with pytest.raises(CommandDenied) as refused:
                     await link.disarm()  # in the air: PX4 refuses
+                assert (refused.value.command, refused.value.result) == (
+                    "COMPONENT_ARM_DISARM",
+                    "DENIED",  # MAVSDK reports PX4's TEMPORARILY_REJECTED as COMMAND_DENIED
+                )
                 assert truth(fleet, 1)["behaviour"] is Behaviour.LAND
 
     asyncio.run(main())
 
 
 def test_watchdog_zeroes_a_stale_setpoint(mock_fleet, settings: LinkSettings) -> None:
-    """The controller stops refreshing: zero velocity is streamed, PX4 stays in OFFBOARD."""
+    """The controller stops refreshing: zero velocity is streamed, PX4 stays in OFFBOARD.
+
+    One stream period fails on the way (an exception that is not MAVSDK's): the thread
+    carries on, so the zero still goes out; MAVSDK would otherwise repeat 2 m/s forever.
+    Then land() straight from OFFBOARD, not through Hold.
+    """
 
     async def main() -> None:
         with mock_fleet(Personality.PX4) as fleet:
@@ -186,6 +244,8 @@ def test_watchdog_zeroes_a_stale_setpoint(mock_fleet, settings: LinkSettings) ->
                 await link.set_guided()
                 link.set_velocity_enu(2.0, 0.0, 0.0)
                 await until(lambda: link.latest.speed_h_m_s > 1.8, 5.0, "flying at 2 m/s")
+                sends = link._stream._plugin = FailingSends(link._stream._plugin)
+                sends.error = RuntimeError("injected")
                 link.set_velocity_enu(2.0, 0.0, 0.0)  # last refresh
                 deadline = settings.setpoint_timeout_s + 1.0 + MARGIN_S  # 1 s to brake
                 await until(lambda: link.latest.speed_h_m_s < 0.1, deadline, "stale stop")
@@ -195,6 +255,7 @@ def test_watchdog_zeroes_a_stale_setpoint(mock_fleet, settings: LinkSettings) ->
                 assert mock["behaviour"] is Behaviour.GUIDED and mock["failsafe"] is None
                 assert link.latest.mode is FlightMode.GUIDED and mock["speed_h"] < 0.1
                 assert link._guard.stale_periods > 0
+                assert sends.error is None and link.setpoint_errors == 1 and link.streaming
 
                 stream = link.telemetry()
 
@@ -205,6 +266,13 @@ def test_watchdog_zeroes_a_stale_setpoint(mock_fleet, settings: LinkSettings) ->
                         link.set_velocity_enu(0.0, 1.5, 0.0)
 
                 await asyncio.wait_for(fly_north(), 5.0)
+
+                stops = []  # Offboard.stop() means Hold: land must not go through it
+                stop = link._offboard.stop
+                link._offboard.stop = lambda: (stops.append(1), stop())[1]
+                await link.land()
+                assert not stops and not link.streaming
+                assert truth(fleet, 0)["behaviour"] is Behaviour.LAND
 
             async def rest() -> list[object]:
                 return [t async for t in stream]
@@ -234,6 +302,89 @@ def test_watchdog_holds_while_the_event_loop_is_stuck(mock_fleet, settings: Link
                 mock = truth(fleet, 0)
                 assert mock["behaviour"] is Behaviour.GUIDED and mock["failsafe"] is None
                 assert mock["velocity_setpoint"] == (0.0, 0.0, 0.0) and mock["speed_h"] < 0.1
+
+    asyncio.run(main())
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_dead_setpoint_thread_is_caught_zero_and_hold(mock_fleet, settings: LinkSettings) -> None:
+    """The stream thread dies mid-flight (here: SystemExit out of a send): the supervisor
+    on the loop sends zero through the async plugin and puts PX4 in Hold at once, instead
+    of leaving MAVSDK to repeat the last live setpoint; set_guided() starts a new thread."""
+
+    async def main() -> None:
+        with mock_fleet(Personality.PX4) as fleet:
+            async with connected(fleet.ports[0], settings) as link:
+                await airborne(link)
+                await link.set_guided()
+                link.set_velocity_enu(2.0, 0.0, 0.0)
+                await until(lambda: truth(fleet, 0)["speed_h"] > 1.5, 5.0, "flying east")
+                sends = link._stream._plugin = FailingSends(link._stream._plugin)
+                sends.error = SystemExit()  # not an Exception: ends the thread
+                await until(lambda: not link._stream.alive, 2.0, "thread dead")
+                died = time.monotonic()
+                link.set_velocity_enu(2.0, 0.0, 0.0)  # a live controller: must not matter
+                await until(
+                    lambda: truth(fleet, 0)["behaviour"] is Behaviour.HOVER,
+                    1.0 + MARGIN_S,
+                    "Hold after the thread died",
+                )
+                assert time.monotonic() - died < settings.setpoint_timeout_s + MARGIN_S
+                assert link.control_lost and not link.streaming
+                await until(lambda: truth(fleet, 0)["speed_h"] < 0.1, 3.0, "stopped")
+
+                link._stream._plugin = sends.plugin
+                await link.set_guided()  # back in control, on a new thread
+                assert link._stream.alive and link.streaming and not link.control_lost
+                await asyncio.wait_for(fly(link, 0.0, 1.5, 1.0), 5.0)
+                assert truth(fleet, 0)["velocity_setpoint"] == pytest.approx((1.5, 0.0, 0.0))
+
+    asyncio.run(main())
+
+
+def test_someone_else_takes_the_vehicle(mock_fleet, settings: LinkSettings) -> None:
+    """A pilot or failsafe switches to RTL while we stream: the stream stops and the
+    controller is ignored until set_guided(); a later switch back to OFFBOARD finds no
+    live setpoint to jump into; close() leaves their RTL alone (no Offboard.stop = Hold)."""
+
+    async def main() -> None:
+        with mock_fleet(Personality.PX4) as fleet:
+            async with connected(fleet.ports[0], settings) as link:
+                await airborne(link)
+                heading = link._state.heading_deg
+                link._state.heading_deg = math.nan  # as before the first heading arrives
+                with pytest.raises(NotReady, match="heading"):
+                    await link.set_guided()  # it would yaw to north
+                assert not link.streaming and truth(fleet, 0)["behaviour"] is not Behaviour.GUIDED
+                link._state.heading_deg = heading
+
+                await link.set_guided()
+                link.set_velocity_enu(2.0, 0.0, 0.0)
+                await until(lambda: truth(fleet, 0)["speed_h"] > 1.5, 5.0, "flying east")
+                switch_mode(fleet, 0, Behaviour.RTL)
+                await asyncio.wait_for(fly(link, 2.0, 0.0, 0.1), 1.0)
+                await until(lambda: link.control_lost, 2.0 + MARGIN_S, "control lost")
+                assert not link.streaming and link._state.mode is FlightMode.RTL
+                sent = link._stream.sent
+                await fly(link, 2.0, 0.0, 0.5)  # the controller carries on: ignored
+                assert link._stream.sent == sent
+
+                switch_mode(fleet, 0, Behaviour.GUIDED)  # back to OFFBOARD, not by us
+                await fly(link, 2.0, 0.0, 1.5)
+                mock = truth(fleet, 0)
+                assert mock["velocity_setpoint"] in (None, (0.0, 0.0, 0.0))
+                assert mock["speed_h"] < 0.5 and not link.streaming
+
+                await link.set_guided()  # ours again
+                assert link.streaming and not link.control_lost
+                await fly(link, 0.0, 1.5, 1.0)
+                assert truth(fleet, 0)["velocity_setpoint"] == pytest.approx((1.5, 0.0, 0.0))
+
+                switch_mode(fleet, 0, Behaviour.RTL)
+                await until(lambda: link.control_lost, 2.0 + MARGIN_S, "control lost again")
+            assert truth(fleet, 0)["behaviour"] is Behaviour.RTL  # closed: still theirs
+            await asyncio.sleep(0.5)
+            assert truth(fleet, 0)["behaviour"] is Behaviour.RTL
 
     asyncio.run(main())
 
@@ -306,52 +457,97 @@ def test_only_px4_is_accepted(mock_fleet, settings: LinkSettings) -> None:
 
 
 def test_arm_denied_without_gps(mock_fleet, settings: LinkSettings) -> None:
+    """PX4 without a position: not ready, arm and takeoff refused, yet the link is healthy
+    (the vehicle is heard; only its positions stopped)."""
+
     async def main() -> None:
         with mock_fleet(Personality.PX4) as fleet:
             fleet.call(fleet.server.faults.gps_loss, 0)
             async with connected(fleet.ports[0], settings) as link:
-                start = time.monotonic()
+                start = connected_at = time.monotonic()
                 with pytest.raises(NotReady, match="global position"):
                     await link.wait_ready(2.0)
                 assert time.monotonic() - start < 2.0 + MARGIN_S
                 start = time.monotonic()
-                with pytest.raises(CommandDenied, match="arm refused: COMMAND_DENIED"):
+                with pytest.raises(CommandDenied) as refused:
                     await link.arm()
+                assert (refused.value.command, refused.value.result) == (
+                    "COMPONENT_ARM_DISARM",
+                    "DENIED",
+                )
                 assert time.monotonic() - start < settings.command_timeout_s + MARGIN_S
-                assert not truth(fleet, 0)["armed"]
+                with pytest.raises(CommandDenied) as refused:
+                    await link.takeoff(7.0)
+                assert (refused.value.command, refused.value.result) == ("NAV_TAKEOFF", "DENIED")
+                mock = truth(fleet, 0)
+                assert not mock["armed"] and mock["takeoff_alt"] == 2.5  # put back
+                # heard all along (heartbeats, GPS status...), though no position ever came
+                await asyncio.sleep(
+                    connected_at + settings.heartbeat_timeout_s + 0.5 - time.monotonic()
+                )
+                assert link.healthy and link.position_age_s == math.inf
 
     asyncio.run(main())
 
 
 def test_command_timeout_when_the_vehicle_dies(mock_fleet) -> None:
-    """Killed mid-takeoff: the climb, then land and offboard, time out within deadlines."""
+    """Vehicle 0 killed mid-climb: the takeoff fails once it has been silent for
+    heartbeat_timeout_s, not at takeoff_timeout_s; later commands fail fast (LinkLost).
+    Vehicle 1's link closed mid-climb: its takeoff ends at once with LinkLost."""
     settings = msgspec.structs.replace(
-        LinkSettings(origin=ORIGIN), command_timeout_s=4.0, takeoff_timeout_s=5.0
+        LinkSettings(origin=ORIGIN), command_timeout_s=4.0, takeoff_timeout_s=30.0
     )
 
     async def main() -> None:
-        with mock_fleet(Personality.PX4) as fleet:
-            async with connected(fleet.ports[0], settings) as link:
-                await link.wait_ready(20.0)
-                await link.arm()
-                start = time.monotonic()
-                climb = asyncio.create_task(link.takeoff(20.0))  # 13 s at 1.5 m/s
+        with mock_fleet(Personality.PX4, count=2) as fleet:
+            async with (
+                connected(fleet.ports[0], settings) as link,
+                connected(fleet.ports[1], settings) as other,
+            ):
+                for each in (link, other):
+                    await each.wait_ready(20.0)
+                    await each.arm()
+                climb = asyncio.create_task(link.takeoff(6.0))  # 4 s at 1.5 m/s
+                closed = asyncio.create_task(other.takeoff(6.0))
                 try:
                     await until(lambda: link.latest.altitude_rel_m > 1.0, 10.0, "climbing")
                     fleet.call(fleet.server.faults.kill, 0)
-                    with pytest.raises(CommandTimeout, match="takeoff"):
+                    killed = time.monotonic()
+                    await other.close()
+                    with pytest.raises(LinkLost, match="closed"):
+                        await asyncio.wait_for(closed, 1.0)
+                    with pytest.raises(CommandTimeout, match="takeoff: vehicle silent") as err:
                         await climb
+                    assert not isinstance(err.value, LinkLost)
                 finally:
                     climb.cancel()
-                assert time.monotonic() - start < settings.takeoff_timeout_s + MARGIN_S
-                # takeoff: MAVSDK's parameter write fails as PARAMETER_ERROR on silence
+                    closed.cancel()
+                took = time.monotonic() - killed
+                assert took < settings.heartbeat_timeout_s + MARGIN_S < settings.takeoff_timeout_s
+                assert not link.healthy
                 for operation in (link.land, lambda: link.takeoff(5), link.set_guided, link.hold):
                     start = time.monotonic()
-                    with pytest.raises(CommandTimeout):
+                    with pytest.raises(LinkLost):
                         await operation()
-                    assert time.monotonic() - start < settings.command_timeout_s + MARGIN_S
-                await until(
-                    lambda: not link.healthy, settings.heartbeat_timeout_s + MARGIN_S, "unhealthy"
-                )
+                    assert time.monotonic() - start < 0.5
 
     asyncio.run(main())
+
+
+def test_a_bad_telemetry_item_is_skipped(settings: LinkSettings) -> None:
+    """One item that cannot be applied is counted and skipped; the subscription goes on."""
+    link = MavsdkLink("mavsdk:udpout://127.0.0.1:9", settings, time.monotonic)
+    applied: list[int] = []
+
+    async def items() -> AsyncIterator[int]:
+        for i in (1, 2, 3):
+            yield i
+
+    def apply(i: int) -> None:
+        if i == 2:
+            raise ValueError("bad item")
+        applied.append(i)
+
+    follower = link._follower
+    asyncio.run(follower._follow("test", items, apply))
+    assert applied == [1, 3] and follower.bad_items == 1

@@ -12,6 +12,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -26,12 +27,22 @@ from swarmctl.vehicle.types import (
     FlightMode,
     LinkLost,
     NoHeartbeat,
+    NotReady,
 )
 
 pytestmark = pytest.mark.timeout(120)
 REPO = Path(__file__).resolve().parents[2]
 BOTH = pytest.mark.parametrize("personality", [Personality.ARDUCOPTER, Personality.PX4])
 EXPECTED = {Personality.ARDUCOPTER: Autopilot.ARDUPILOT, Personality.PX4: Autopilot.PX4}
+
+
+def read_line(proc: subprocess.Popen, timeout_s: float) -> str:
+    """One line of the child's stdout, or '' if none came in time (never blocks forever)."""
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    return lines[0].strip() if lines else ""
 
 
 def url(port: int) -> str:
@@ -71,11 +82,11 @@ def test_ready_arm_takeoff_and_fly_a_swarm_frame_velocity(mock_fleet, settings, 
                 end = link.latest
             finally:
                 await link.close()
-        dt = end.time_s - start.time_s
-        # Steady state: the mock tracks the velocity exactly; 0.25 m covers one telemetry
-        # sample (10 Hz) of timing between link clock and vehicle, plus position rounding.
-        assert end.position.east_m - start.position.east_m == pytest.approx(2.0 * dt, abs=0.25)
-        assert end.position.north_m - start.position.north_m == pytest.approx(-1.0 * dt, abs=0.25)
+        dt = end.vehicle_time_s - start.vehicle_time_s  # the autopilot's clock: no jitter
+        # Steady state: the mock tracks the velocity exactly, so the displacement is v * dt
+        # up to GLOBAL_POSITION_INT's 1e-7 deg rounding (1 cm) and one physics tick (25 Hz).
+        assert end.position.east_m - start.position.east_m == pytest.approx(2.0 * dt, abs=0.1)
+        assert end.position.north_m - start.position.north_m == pytest.approx(-1.0 * dt, abs=0.1)
         assert end.velocity.east_m == pytest.approx(2.0, abs=0.05)
         assert end.velocity.north_m == pytest.approx(-1.0, abs=0.05)
         assert abs(end.position.up_m - start.position.up_m) < 0.2
@@ -140,11 +151,13 @@ def test_a_killed_controller_process_lets_the_autopilot_failsafe_act(mock_fleet,
         proc = subprocess.Popen(
             [sys.executable, str(script), url(f.ports[0])],
             stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
             text=True,
             env=env,
         )
         try:
-            assert proc.stdout.readline().strip() == "streaming"
+            line = read_line(proc, timeout_s=60.0)
+            assert line == "streaming", proc.stderr.read() if proc.poll() is not None else line
             time.sleep(2.0)
             vehicle = lambda: f.server.fleet.vehicles[0].ap  # noqa: E731
             speed = lambda: math.hypot(*vehicle().kin.vel[:2])  # noqa: E731
@@ -163,6 +176,7 @@ def test_a_killed_controller_process_lets_the_autopilot_failsafe_act(mock_fleet,
                     assert time.monotonic() - killed < 1.0 + 3.0
                     time.sleep(0.1)
                     hold = f.call(lambda: vehicle().rules.mode_name(vehicle().custom_mode))
+                assert f.call(lambda: vehicle().failsafe) == "offboard signal lost"
         finally:
             proc.kill()
             proc.wait(timeout=10)
@@ -258,3 +272,78 @@ def test_hold_land_and_rtl(mock_fleet, settings, personality):
                 await link.close()
 
     asyncio.run(main())
+
+
+@BOTH
+def test_not_ready_names_what_is_missing_and_disarm_on_the_ground(
+    mock_fleet, settings, personality
+):
+    async def main():
+        with mock_fleet(personality) as f:
+            link = open_link(url(f.ports[0]), settings)
+            try:
+                await link.connect(10)
+                f.call(f.server.faults.gps_loss, 0)
+                await asyncio.sleep(1.0)  # the fix goes away in the next GPS_RAW_INT
+                with pytest.raises(NotReady, match="3D GPS fix"):
+                    await link.wait_ready(1.5)
+                f.call(f.server.faults.gps_restore, 0)
+                await link.wait_ready(30)
+                await link.arm()
+                await link.disarm()  # on the ground: allowed
+                await asyncio.sleep(0.3)
+                assert not link.latest.armed and not link.streaming
+            finally:
+                await link.close()
+
+    asyncio.run(main())
+
+
+PILOT_MODE = {Personality.ARDUCOPTER: 5, Personality.PX4: 3 << 16}  # LOITER / POSCTL
+
+
+@BOTH
+def test_a_pilot_taking_over_ends_velocity_control(mock_fleet, settings, personality):
+    async def main():
+        with mock_fleet(personality) as f:
+            link = open_link(url(f.ports[0]), settings)
+            try:
+                await airborne(link)
+                await fly(link, 3.0, 0.0, 2.0)
+                ap = f.server.fleet.vehicles[0].ap
+                f.call(lambda: ap.set_mode(PILOT_MODE[personality], time.monotonic()))
+                await until_true(lambda: not link.streaming, 3.0)  # we let go at once
+                await fly(link, 3.0, 0.0, 1.0)  # the controller keeps talking: ignored
+                assert not link.streaming
+                assert f.call(lambda: ap.custom_mode) == PILOT_MODE[personality]
+                with pytest.raises(CommandDenied, match="already in the air"):
+                    await link.takeoff(5.0)
+                await link.set_guided()  # taking control back is explicit
+                assert link.streaming
+            finally:
+                await link.close()
+
+    asyncio.run(main())
+
+
+def test_close_during_an_operation_ends_it_with_link_lost(mock_fleet, settings):
+    async def main():
+        with mock_fleet(Personality.PX4) as f:
+            link = open_link(url(f.ports[0]), settings)
+            await link.connect(10)
+            await link.wait_ready(30)
+            await link.arm()
+            takeoff = asyncio.create_task(link.takeoff(5.0))
+            await asyncio.sleep(0.5)
+            await link.close()
+            with pytest.raises(LinkLost):
+                await asyncio.wait_for(takeoff, 2.0)
+
+    asyncio.run(main())
+
+
+async def until_true(condition, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline
+        await asyncio.sleep(0.05)

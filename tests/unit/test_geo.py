@@ -13,13 +13,14 @@ ZURICH = GeoOrigin(47.397742, 8.545594, 488.0)
 
 
 def test_known_distances_on_the_ellipsoid():
-    # one degree of latitude from the equator: 110,574 m of meridian arc (WGS-84)
+    # One degree of latitude from the equator is 110,574 m of meridian arc (WGS-84) and
+    # one degree of longitude 111,319.5 m of equator; the tangent-plane (ENU) coordinate
+    # of those points is shorter than the arc by a few metres (R (x - sin x)), hence 30 m.
     e, n, u = geodetic_to_enu(1.0, 0.0, 0.0, EQUATOR)
-    assert n == pytest.approx(110_574, abs=30) and abs(e) < 1e-6
-    # one degree of longitude on the equator: 111,319.5 m along the equator
+    assert n == pytest.approx(110_574, abs=30) and n < 110_574 and abs(e) < 1e-6
     e, n, u = geodetic_to_enu(0.0, 1.0, 0.0, EQUATOR)
-    assert e == pytest.approx(111_319.5, abs=30)
-    assert u < 0  # the tangent plane rises above the curved surface
+    assert e == pytest.approx(111_319.5, abs=30) and e < 111_319.5
+    assert u < 0  # the curved surface falls away below the tangent plane
 
 
 def test_the_origin_is_zero_and_up_is_altitude():

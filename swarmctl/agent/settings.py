@@ -1,0 +1,64 @@
+"""What an agent needs beyond the algorithm's constants: the fleet, its safety margins.
+
+Defaults are the safe ones for a multicopter swarm (SPEC 6); the config file's ``fleet``,
+``agent``, ``link`` and ``gossip`` sections override them, validated at load.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import msgspec
+from msgspec import Meta
+
+from swarmctl.geo import GeoOrigin
+
+Positive = Annotated[float, Meta(gt=0)]
+NonNegative = Annotated[float, Meta(ge=0)]
+
+
+class FleetSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The fleet as a whole: one frame, one key, one size."""
+
+    origin: tuple[float, float, float]  # lat_deg, lon_deg, alt_m AMSL of the swarm frame's (0, 0)
+    key_file: str  # the fleet's HMAC key (hex); relative paths are from the config file
+    size: Annotated[int, Meta(ge=1, le=100_000)]  # drones in the fleet (sharding, isolation)
+
+    def __post_init__(self) -> None:
+        GeoOrigin(*self.origin).check()
+
+    @property
+    def geo_origin(self) -> GeoOrigin:
+        return GeoOrigin(*self.origin)
+
+    def resolved(self, config_dir: Path) -> FleetSettings:
+        path = Path(self.key_file).expanduser()
+        if not path.is_absolute():
+            path = config_dir / path
+        return msgspec.structs.replace(self, key_file=str(path))
+
+
+class AgentSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One drone's behaviour around the VF step (SPEC 6)."""
+
+    altitude_m: Positive = 20.0  # lowest altitude layer, above home
+    layer_step_m: NonNegative = 3.0  # drone i flies at altitude_m + (i % layers) * layer_step_m
+    layers: Annotated[int, Meta(ge=1, le=64)] = 4
+    auto_takeoff: bool = False  # take off at start instead of waiting for a takeoff command
+    state_rate_hz: Annotated[float, Meta(ge=0.5, le=50)] = 5.0  # NodeState and beacon rate
+    safety_rate_hz: Annotated[float, Meta(ge=5, le=50)] = 10.0  # separation/fence refresh
+    min_separation_m: Positive = 15.0  # SPEC 6: repulsion between actual positions below this
+    separation_gain: Positive = 0.5  # m/s of repulsion per metre inside min_separation_m
+    vertical_gain: Positive = 0.5  # climb rate per metre of altitude error, 1/s
+    isolation_timeout_s: Positive = 10.0  # hear no root and no neighbour this long: hold
+    rtl_timeout_s: Positive = 30.0  # still isolated this long after holding: return to launch
+    root_timeout_s: Positive = 3.0  # no beacon of my root this long: elect a new one
+    low_battery: Annotated[float, Meta(ge=0, le=1)] = 0.25  # below this: leave and return
+    leave_announce_s: NonNegative = 2.0  # announce LEAVING this long before returning
+    connect_timeout_s: Positive = 30.0  # first heartbeat of the vehicle
+    ready_timeout_s: Positive = 120.0  # GPS fix, home, pre-arm checks
+    reconnect_s: Positive = 2.0  # pause between attempts to reach a silent vehicle
+
+    def layer_altitude(self, node_id: int) -> float:
+        return self.altitude_m + (node_id % self.layers) * self.layer_step_m

@@ -1,0 +1,147 @@
+"""What drones and the ground station say to each other: versioned, typed, compact.
+
+Each message is a msgspec struct encoded as a MessagePack array whose first element is a
+``kind.version`` tag; a new version is a new tag, so an old drone drops a message it does
+not understand instead of misreading it. ``to_json`` gives the debug form. Decoding
+never raises: malformed or unknown payloads come back as ``None`` and are counted by the
+caller.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from typing import Annotated
+
+import msgspec
+from msgspec import Meta
+
+Vec2 = tuple[float, float]
+NodeId = Annotated[int, Meta(ge=0, lt=2**31)]
+
+
+class Role(enum.StrEnum):
+    ROOT = "root"
+    MONITOR = "monitor"
+
+
+class Flag(enum.IntFlag):
+    """Conditions a node announces with its state."""
+
+    NONE = 0
+    LEAVING = 1  # low battery or told to land: do not count on me
+    HOLDING = 2  # holding position (isolation, command)
+    VEHICLE_LINK_LOST = 4  # my autopilot is silent: my position may be stale
+    LOW_BATTERY = 8
+    ON_GROUND = 16  # landed or not yet taken off
+
+
+class Action(enum.StrEnum):
+    RELOCATE = "relocate"  # root: move the centre to ``point``
+    SET_CHANNEL = "set_channel"  # join ``channel`` (as its root when ``channel`` == my id)
+    MERGE_INTO = "merge_into"  # my channel merges into ``channel``
+    TAKEOFF = "takeoff"  # climb to my altitude layer and join my channel
+    HOLD = "hold"
+    RESUME = "resume"
+    LAND = "land"
+    RTL = "rtl"
+
+
+class _Message(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
+    pass
+
+
+class NodeState(_Message, tag="state.1"):
+    id: NodeId
+    channel: NodeId
+    role: Role
+    t: float  # sender's clock (s), shared time base
+    seq: int  # per-sender sequence number, to drop reordered or repeated states
+    pos: Vec2  # drone position, swarm ENU (m)
+    centre: Vec2  # circle centre, swarm ENU (m)
+    vel: Vec2  # horizontal velocity, swarm ENU (m/s)
+    alt_m: float  # height above the fleet origin
+    cohesion: float  # C(i), eq. (6)
+    battery: float  # 0..1, NaN if unknown
+    mode: str  # FlightMode value
+    flags: int = 0  # Flag bits
+
+
+class RootBeacon(_Message, tag="beacon.1"):
+    channel: NodeId
+    root: NodeId
+    t: float
+    seq: int
+    centre: Vec2
+    target: Vec2 | None  # relocation target, None when holding still
+    epoch: int  # bumped on every change of root or target, so old beacons lose
+
+
+class Command(_Message, tag="cmd.1"):
+    id: str  # unique per command; repeating a command id is idempotent
+    target: NodeId  # the node it is for
+    action: Action
+    t: float  # issue time (s)
+    point: Vec2 | None = None  # relocate
+    channel: NodeId | None = None  # set_channel, merge_into
+
+
+class Ack(_Message, tag="ack.1"):
+    command_id: str
+    node: NodeId
+    ok: bool
+    reason: str = ""
+
+
+class Detection(_Message, tag="detect.1"):
+    node: NodeId
+    t: float
+    pos: Vec2  # where the drone was
+    target: Vec2  # where it saw the event
+    kind: str = "event"
+
+
+Message = NodeState | RootBeacon | Command | Ack | Detection
+_encoder = msgspec.msgpack.Encoder()
+_decoder = msgspec.msgpack.Decoder(Message)
+_json_decoder = msgspec.json.Decoder(Message)
+
+
+def encode(msg: Message) -> bytes:
+    return _encoder.encode(msg)
+
+
+def decode(data: bytes) -> Message | None:
+    """The message in ``data``, or None if it is not one we understand."""
+    try:
+        msg = _decoder.decode(data)
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
+        return None
+    return msg if _finite(msg) else None
+
+
+def to_json(msg: Message) -> str:
+    return msgspec.json.encode(msg).decode()
+
+
+def from_json(text: str) -> Message | None:
+    try:
+        msg = _json_decoder.decode(text)
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
+        return None
+    return msg if _finite(msg) else None
+
+
+def _finite(msg: Message) -> bool:
+    """NaN or infinite positions are no information: drop them like malformed data."""
+    if isinstance(msg, NodeState):
+        values = (msg.t, *msg.pos, *msg.centre, *msg.vel, msg.alt_m, msg.cohesion)
+    elif isinstance(msg, RootBeacon):
+        values = (msg.t, *msg.centre, *(msg.target or ()))
+    elif isinstance(msg, Command):
+        values = (msg.t, *(msg.point or ()))
+    elif isinstance(msg, Detection):
+        values = (msg.t, *msg.pos, *msg.target)
+    else:
+        values = ()
+    return all(math.isfinite(v) for v in values)

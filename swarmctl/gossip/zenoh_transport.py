@@ -1,0 +1,137 @@
+"""The Zenoh transport: a zenoh session, with callbacks handed over to the event loop.
+
+Zenoh delivers on its own threads; every callback here only schedules the real work on
+the loop with ``call_soon_threadsafe``, so gossip state is touched by one thread only.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import zenoh
+
+from swarmctl.gossip.transport import Deliver, Handle, Serve, TokenChange
+
+_log = logging.getLogger(__name__)
+
+
+def zenoh_config(
+    file: str | Path | None = None,
+    *,
+    mode: str | None = None,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    multicast_scouting: bool | None = None,
+) -> zenoh.Config:
+    """A zenoh configuration: a JSON5 file (configs/zenoh/), then explicit overrides."""
+    config = zenoh.Config.from_file(str(file)) if file else zenoh.Config()
+    if mode:
+        config.insert_json5("mode", json.dumps(mode))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if multicast_scouting is not None:
+        config.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    return config
+
+
+class ZenohTransport:
+    def __init__(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop) -> None:
+        self._session, self._loop = session, loop
+        self._declared: list[_Declared] = []
+        self._closed = False
+
+    @classmethod
+    async def open(cls, config: zenoh.Config, timeout_s: float = 10.0) -> ZenohTransport:
+        loop = asyncio.get_running_loop()
+        session = await asyncio.wait_for(asyncio.to_thread(zenoh.open, config), timeout_s)
+        return cls(session, loop)
+
+    def _later(self, fn: Callable[..., None], *args: object) -> None:
+        if self._closed:
+            return
+        with contextlib.suppress(RuntimeError):  # the loop is gone: we are shutting down
+            self._loop.call_soon_threadsafe(self._run, fn, args)
+
+    def _run(self, fn: Callable[..., None], args: tuple[object, ...]) -> None:
+        if not self._closed:
+            fn(*args)
+
+    def _keep(self, entity: object) -> Handle:
+        return _Declared(entity, self._declared)
+
+    def put(self, key: str, payload: bytes) -> None:
+        if not self._closed:
+            self._session.put(key, payload)
+
+    def subscribe(self, keyexpr: str, deliver: Deliver) -> Handle:
+        def on_sample(sample: zenoh.Sample) -> None:
+            self._later(deliver, str(sample.key_expr), sample.payload.to_bytes())
+
+        return self._keep(self._session.declare_subscriber(keyexpr, on_sample))
+
+    def serve(self, key: str, serve: Serve) -> Handle:
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            self._later(self._answer, query, payload, serve)
+
+        return self._keep(self._session.declare_queryable(key, on_query))
+
+    def _answer(self, query: zenoh.Query, payload: bytes, serve: Serve) -> None:
+        def reply(data: bytes) -> None:
+            try:
+                query.reply(query.key_expr, data)
+            except zenoh.ZError:  # the querier gave up (deadline passed)
+                _log.debug("late reply to %s dropped", query.key_expr)
+            finally:
+                query.drop()  # the final reply: the querier stops waiting for us
+
+        serve(str(query.key_expr), payload, reply)
+
+    async def query(self, key: str, payload: bytes, timeout_s: float) -> list[bytes]:
+        def ask() -> list[bytes]:
+            replies = self._session.get(key, payload=payload, timeout=timeout_s)
+            return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+
+        return await asyncio.wait_for(asyncio.to_thread(ask), timeout_s + 2.0)
+
+    def declare_token(self, key: str) -> Handle:
+        return self._keep(self._session.liveliness().declare_token(key))
+
+    def watch_tokens(self, keyexpr: str, changed: TokenChange) -> Handle:
+        def on_change(sample: zenoh.Sample) -> None:
+            self._later(changed, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        return self._keep(
+            self._session.liveliness().declare_subscriber(keyexpr, on_change, history=True)
+        )
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for handle in reversed(list(self._declared)):
+            handle.undeclare()
+        await asyncio.to_thread(self._session.close)
+
+
+class _Declared:
+    """A zenoh entity that forgets itself from its session's list when undeclared."""
+
+    def __init__(self, entity: object, registry: list[_Declared]) -> None:
+        self._entity, self._registry = entity, registry
+        registry.append(self)
+
+    def undeclare(self) -> None:
+        if self._entity is None:
+            return
+        entity, self._entity = self._entity, None
+        self._registry.remove(self)
+        with contextlib.suppress(zenoh.ZError):  # already gone with its session
+            entity.undeclare()  # type: ignore[attr-defined]
