@@ -45,6 +45,8 @@ class Counters:
     commands_unsupported: int = 0
     setpoints_ignored: int = 0
     tx_packets: int = 0
+    setpoints: int = 0  # valid position/velocity setpoints received
+    max_setpoint_speed_h: float = 0.0  # fastest horizontal velocity setpoint received, m/s
 
 
 @dataclass(slots=True)
@@ -232,9 +234,14 @@ class Autopilot:
         target = (n, e, self.home_ned[2] - alt_m)
         self.nav = replace(self.nav, target=target, velocity=None, liftoff=True, hold=None)
 
-    def note_setpoint(self, now: float) -> None:
-        """Record a valid setpoint arrival (PX4 needs the stream even outside OFFBOARD)."""
+    def note_setpoint(self, now: float, vel: Vec3 | None = None) -> None:
+        """Record a valid setpoint arrival (PX4 needs the stream even outside OFFBOARD) and
+        the fastest horizontal velocity asked for (tests check controllers against it)."""
         self._last_setpoint_at = now
+        self.counters.setpoints += 1
+        if vel is not None:
+            speed = math.hypot(vel[0], vel[1])
+            self.counters.max_setpoint_speed_h = max(self.counters.max_setpoint_speed_h, speed)
 
     def apply_setpoint(self, now: float, pos: Vec3 | None, vel: Vec3 | None,
                        yaw: float | None, yaw_rate: float | None) -> bool:

@@ -160,7 +160,7 @@ def _setpoint(ap: Autopilot, m: Message, now: float, sp: Setpoint | None) -> Rep
     if sp is None:
         ap.counters.setpoints_ignored += 1
         return []
-    ap.note_setpoint(now)
+    ap.note_setpoint(now, sp.vel)
     ap.apply_setpoint(now, sp.pos, sp.vel, sp.yaw, sp.yaw_rate)
     return []
 

@@ -239,6 +239,96 @@ def router(listen: tuple[str, ...], config_path: Path | None) -> None:
         raise UserError(str(err)) from None
 
 
+zenoh_options = [
+    click.option(
+        "--zenoh",
+        "zenoh_file",
+        type=click.Path(exists=True, dir_okay=False),
+        default=None,
+        help="Zenoh JSON5 configuration (configs/zenoh/); default: a peer, scouting off.",
+    ),
+    click.option(
+        "--connect", multiple=True, metavar="ENDPOINT", help="Zenoh endpoint to connect to."
+    ),
+    click.option(
+        "--listen", multiple=True, metavar="ENDPOINT", help="Zenoh endpoint to listen on."
+    ),
+    click.option("--mode", type=click.Choice(["peer", "client"]), default=None, help="Zenoh mode."),
+    click.option("--log-json", is_flag=True, help="Log one JSON object per line on stderr."),
+]
+
+
+def _with(options):
+    def wrap(fn):
+        for option in reversed(options):
+            fn = option(fn)
+        return fn
+
+    return wrap
+
+
+def _fly(config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mode, log_json):
+    """Run agents until SIGINT/SIGTERM; user errors as one line."""
+    import asyncio
+
+    from swarmctl.agent.launch import LaunchError, ZenohOptions, launch
+    from swarmctl.logs import setup_logging
+
+    config = _load(config_path, overrides)
+    if config.fleet is None:
+        raise UserError(f"{config_path}: fleet: missing section (origin, key_file, size)")
+    if max(ids) >= config.fleet.size:
+        raise UserError(f"--id {max(ids)}: must be below fleet.size ({config.fleet.size})")
+    setup_logging(as_json=log_json)
+    zenoh = ZenohOptions(zenoh_file, mode, tuple(connect), tuple(listen))
+    try:
+        asyncio.run(launch(config, ids, vehicles, zenoh))
+    except LaunchError as err:
+        raise UserError(str(err)) from None
+
+
+@cli.command()
+@click.option("--id", "node_id", type=click.IntRange(min=0), required=True, help="Node id.")
+@click.option("--vehicle", required=True, help="Vehicle connection, e.g. udpout:127.0.0.1:14540.")
+@config_option
+@set_option
+@_with(zenoh_options)
+def agent(node_id, vehicle, config_path, overrides, zenoh_file, connect, listen, mode, log_json):
+    """Fly one drone: the VF control loop on its autopilot, gossiping over Zenoh."""
+    _fly(config_path, overrides, [node_id], [vehicle], zenoh_file, connect, listen, mode, log_json)
+
+
+@cli.command()
+@click.option("--count", type=click.IntRange(min=1, max=1000), required=True)
+@click.option(
+    "--vehicle-template",
+    default="udpout:127.0.0.1:{port}",
+    show_default=True,
+    help="Vehicle connection with {port} (base-port + i) and/or {id}.",
+)
+@click.option("--base-port", type=click.IntRange(1, 65535), default=14540, show_default=True)
+@click.option("--first-id", type=click.IntRange(min=0), default=0, show_default=True)
+@config_option
+@set_option
+@_with(zenoh_options)
+def launch(
+    count, vehicle_template, base_port, first_id, config_path, overrides,
+    zenoh_file, connect, listen, mode, log_json,
+):  # fmt: skip
+    """Run COUNT agents in one process (mock and SITL fleets), each on its own vehicle link
+    and Zenoh session."""
+    if base_port + count - 1 > 65535:
+        raise UserError(f"--base-port {base_port} + --count {count} runs past port 65535")
+    ids = list(range(first_id, first_id + count))
+    try:
+        vehicles = [vehicle_template.format(port=base_port + i, id=n) for i, n in enumerate(ids)]
+    except (KeyError, IndexError, ValueError) as err:
+        raise UserError(f"--vehicle-template {vehicle_template!r}: {err}") from None
+    if listen and count > 1:
+        raise UserError("--listen: agents of one process cannot share a listen endpoint")
+    _fly(config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mode, log_json)
+
+
 def main() -> None:
     cli(prog_name="swarmctl")
 

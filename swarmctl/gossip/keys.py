@@ -73,6 +73,13 @@ class Keys:
     def all_detections(self) -> str:
         return f"{self.base}/detect/*"
 
+    def trace(self, node: int) -> str:
+        return f"{self.base}/trace/{node}"
+
+    @property
+    def all_traces(self) -> str:
+        return f"{self.base}/trace/*"
+
     @staticmethod
     def last_int(key: str) -> int | None:
         """The node id or channel at the end of a key, if it is one."""

@@ -65,6 +65,7 @@ class NodeState(_Message, tag="state.1"):
     battery: float  # 0..1, NaN if unknown
     mode: str  # FlightMode value
     flags: int = 0  # Flag bits
+    phase: str = ""  # the agent's phase (swarmctl.agent.runtime.Phase), for the operator
 
 
 class RootBeacon(_Message, tag="beacon.1"):
@@ -101,7 +102,22 @@ class Detection(_Message, tag="detect.1"):
     kind: str = "event"
 
 
-Message = NodeState | RootBeacon | Command | Ack | Detection
+class ControlTrace(_Message, tag="trace.1"):
+    """Why a drone moved as it did: one force update's terms (the debug topic)."""
+
+    node: NodeId
+    t: float
+    phase: str
+    neighbours: int  # rows of its channel within R_comm that counted
+    f_circle: Vec2  # eq. (3)
+    f_formation: Vec2  # sum of eq. (4)
+    f_cohesion: Vec2  # sum of eq. (5) plus the orphan pull
+    v_vf: Vec2  # the VF step as a velocity (m/s)
+    v_separation: Vec2  # the minimum-separation repulsion (m/s)
+    v_setpoint: Vec2  # what was sent, fenced and clamped (m/s)
+
+
+Message = NodeState | RootBeacon | Command | Ack | Detection | ControlTrace
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)
 _json_decoder = msgspec.json.Decoder(Message)
@@ -142,6 +158,8 @@ def _finite(msg: Message) -> bool:
         values = (msg.t, *(msg.point or ()))
     elif isinstance(msg, Detection):
         values = (msg.t, *msg.pos, *msg.target)
+    elif isinstance(msg, ControlTrace):
+        values = (msg.t, *msg.f_circle, *msg.f_formation, *msg.f_cohesion, *msg.v_setpoint)
     else:
         values = ()
     return all(math.isfinite(v) for v in values)

@@ -23,6 +23,7 @@ from swarmctl.gossip.keys import Cell, Keys
 from swarmctl.gossip.messages import (
     Ack,
     Command,
+    ControlTrace,
     Detection,
     Message,
     NodeState,
@@ -82,11 +83,13 @@ class GossipNode:
         self._beacons: dict[int, tuple[float, RootBeacon]] = {}  # channel -> ...
         self._alive: set[int] = set()
         self._handles: list[Handle] = []
+        self._token: Handle | None = None
         self._cells: dict[Cell, Handle] = {}
         self._handler: CommandHandler | None = None
         self._answered: OrderedDict[str, Ack] = OrderedDict()  # command id -> its answer
         self._tasks: set[asyncio.Task[None]] = set()
         self._detection_listeners: list[Callable[[Detection], None]] = []
+        self._trace_listeners: list[Callable[[ControlTrace], None]] = []
         self._seq = 0
         self._last_log: dict[str, float] = {}
         self.counters: Counter[str] = Counter()
@@ -103,9 +106,10 @@ class GossipNode:
         self._handles.append(t.watch_tokens(k.all_alive, self._on_token))
         if self.node_id is not None:
             self._handles.append(t.serve(k.cmd(self.node_id), self._on_query))
-            self._handles.append(t.declare_token(k.alive(self.node_id)))
+            self.set_present(True)
 
     async def close(self) -> None:
+        self.set_present(False)
         for handle in [*self._cells.values(), *reversed(self._handles)]:
             handle.undeclare()
         self._cells.clear()
@@ -146,6 +150,20 @@ class GossipNode:
     def publish_detection(self, detection: Detection) -> None:
         self._transport.put(self.keys.detect(detection.node), self._maybe_seal(encode(detection)))
 
+    def publish_trace(self, trace: ControlTrace) -> None:
+        self._transport.put(self.keys.trace(trace.node), self._maybe_seal(encode(trace)))
+
+    def set_present(self, present: bool) -> None:
+        """Declare (or withdraw) this node's liveliness token: a drone whose autopilot is
+        silent must not look alive to the others (SPEC 6)."""
+        if self.node_id is None or present == (self._token is not None):
+            return
+        if present:
+            self._token = self._transport.declare_token(self.keys.alive(self.node_id))
+        else:
+            self._token.undeclare()
+            self._token = None
+
     def _maybe_seal(self, body: bytes) -> bytes:
         if self._settings.sign_states:
             if self._signer is None:
@@ -163,10 +181,15 @@ class GossipNode:
 
     def beacon(self, channel: int) -> RootBeacon | None:
         """The fresh root beacon of ``channel``, if any."""
+        entry = self.beacon_entry(channel)
+        return entry[1] if entry else None
+
+    def beacon_entry(self, channel: int) -> tuple[float, RootBeacon] | None:
+        """(when it was heard, on this node's clock; the beacon), if fresh."""
         entry = self._beacons.get(channel)
         if entry is None or entry[0] < self._clock() - self._settings.neighbour_timeout_s:
             return None
-        return entry[1]
+        return entry
 
     @property
     def alive(self) -> frozenset[int]:
@@ -175,6 +198,13 @@ class GossipNode:
 
     def on_detection(self, listener: Callable[[Detection], None]) -> None:
         self._detection_listeners.append(listener)
+
+    def on_trace(self, listener: Callable[[ControlTrace], None]) -> None:
+        """Hear the drones' control traces (subscribed on first use: drones do not need
+        each other's, only ground stations and recorders do)."""
+        if not self._trace_listeners:
+            self._handles.append(self._transport.subscribe(self.keys.all_traces, self._on_trace))
+        self._trace_listeners.append(listener)
 
     # --- receiving ---------------------------------------------------------------------
     def _refuse(self, reason: str, where: str) -> None:
@@ -221,16 +251,25 @@ class GossipNode:
         if not isinstance(msg, RootBeacon) or Keys.last_int(key) != msg.channel:
             self._refuse("mismatched", key)
             return
-        old = self._beacons.get(msg.channel)
-        if old is not None and (msg.epoch, msg.t) <= (old[1].epoch, old[1].t):
+        # per channel the best claim wins: higher epoch, then the lower root id (two nodes
+        # that both elected themselves), then the newer beacon; a stale entry always yields
+        now, old = self._clock(), self._beacons.get(msg.channel)
+        fresh = old is not None and old[0] >= now - self._settings.neighbour_timeout_s
+        if fresh and (msg.epoch, -msg.root, msg.t) <= (old[1].epoch, -old[1].root, old[1].t):
             self.counters["old beacon"] += 1
             return
-        self._beacons[msg.channel] = (self._clock(), msg)
+        self._beacons[msg.channel] = (now, msg)
 
     def _on_detection(self, key: str, payload: bytes) -> None:
+        self._dispatch(key, payload, Detection, self._detection_listeners)
+
+    def _on_trace(self, key: str, payload: bytes) -> None:
+        self._dispatch(key, payload, ControlTrace, self._trace_listeners)
+
+    def _dispatch(self, key: str, payload: bytes, kind: type, listeners: list) -> None:
         msg = self._receive(key, payload, self._settings.sign_states)
-        if isinstance(msg, Detection):
-            for listener in self._detection_listeners:
+        if isinstance(msg, kind):
+            for listener in listeners:
                 listener(msg)
         elif msg is not None:
             self._refuse("mismatched", key)

@@ -1,0 +1,1 @@
+"""The per-drone runtime: state machine, control loop, failsafes (issue 6)."""

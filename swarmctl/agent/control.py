@@ -1,0 +1,196 @@
+"""One drone's control law: the core's VF step, then the safety layers of SPEC 6.
+
+Pure functions of what the drone knows (no I/O, no clock): the agent calls
+``force_update`` every dT_m and ``safe_velocity`` at the safety rate in between, with the
+newest telemetry. Frames: swarm ENU, metres, m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from swarmctl.core.forces import cohesion_value, coincident_direction
+from swarmctl.core.params import FieldBox, VFParams
+from swarmctl.core.step import node_step
+from swarmctl.gossip.messages import Flag, NodeState, Role
+
+# a neighbour announcing any of these is not part of the network's forces
+NOT_IN_NETWORK = Flag.LEAVING | Flag.VEHICLE_LINK_LOST | Flag.ON_GROUND
+Vec2 = tuple[float, float]
+
+
+class Own(NamedTuple):
+    """What a drone knows of itself at a force update."""
+
+    id: int
+    channel: int
+    is_root: bool
+    pos: Vec2  # from its autopilot, swarm frame
+    centre: Vec2  # its circle centre (agent state)
+
+
+class RootView(NamedTuple):
+    """Its root as the beacon (or, for the root, its own state) says."""
+
+    centre: Vec2 | None  # None: not heard yet
+    target: Vec2 | None  # relocation target, None: holding still
+
+
+class ForceUpdate(NamedTuple):
+    """The VF step's answer for one drone, and the terms behind it (for the debug trace)."""
+
+    velocity: Vec2  # (p_next - p) / dT_m, at most S_max
+    centre: Vec2  # c_next
+    cohesion: float  # C(i), eq. (6), as the drone announces it
+    f_circle: Vec2
+    f_formation: Vec2
+    f_cohesion: Vec2
+    neighbours: int  # rows of its channel within R_comm that counted
+
+
+def in_network(state: NodeState) -> bool:
+    return not (state.flags & NOT_IN_NETWORK)
+
+
+def own_cohesion(own: Own, root: RootView, params: VFParams) -> float:
+    rc = np.array([root.centre if root.centre is not None else (math.nan, math.nan)])
+    return float(
+        cohesion_value(
+            np.array([own.centre]), rc, np.array([own.is_root]), params.c_max, params.d_max
+        )[0]
+    )
+
+
+def force_update(
+    own: Own,
+    heard: Sequence[NodeState],
+    root: RootView,
+    t: float,
+    params: VFParams,
+    box: FieldBox,
+    r_comm: float,
+) -> ForceUpdate:
+    """Eqs. (3)-(12) for this drone through ``core.step.node_step`` (the simulator's code).
+
+    ``heard`` is every fresh state the drone has; ``node_step`` keeps those of its
+    channel within R_comm. A monitor that has not heard its root yet stays where it is.
+    """
+    if root.centre is None and not own.is_root:
+        return ForceUpdate((0.0, 0.0), own.centre, 0.0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), 0)
+    rows = [s for s in heard if s.id != own.id]
+    n = len(rows) + 1
+    ids = np.empty(n, dtype=np.int64)
+    pos, centre = np.empty((n, 2)), np.empty((n, 2))
+    channel = np.empty(n, dtype=np.int64)
+    cohesion, alive = np.zeros(n), np.ones(n, dtype=np.bool_)
+    ids[0], pos[0], centre[0], channel[0] = own.id, own.pos, own.centre, own.channel
+    for r, s in enumerate(rows, start=1):
+        ids[r], pos[r], centre[r], channel[r] = s.id, s.pos, s.centre, s.channel
+        cohesion[r], alive[r] = s.cohesion, in_network(s)
+    root_centre = np.array(root.centre if root.centre is not None else own.centre, dtype=float)
+    root_target = np.array(root.target if root.target is not None else (math.nan, math.nan))
+    step = node_step(
+        ids,
+        pos,
+        centre,
+        channel,
+        cohesion,
+        alive,
+        own.is_root,
+        root_centre,
+        root_target,
+        t,
+        params,
+        box,
+        r_comm,
+    )
+    counted = sum(
+        1
+        for s in rows
+        if s.channel == own.channel and in_network(s) and math.dist(s.pos, own.pos) <= r_comm
+    )
+    vx = (step.pos[0, 0] - own.pos[0]) / params.dt
+    vy = (step.pos[0, 1] - own.pos[1]) / params.dt
+    return ForceUpdate(
+        velocity=clamp_speed((vx, vy), params.s_max),
+        centre=(float(step.centre[0, 0]), float(step.centre[0, 1])),
+        cohesion=own_cohesion(own, root, params),
+        f_circle=_vec(step.f_circle[0]),
+        f_formation=_vec(step.f_formation[0]),
+        f_cohesion=_vec(step.f_cohesion[0]),
+        neighbours=counted,
+    )
+
+
+def separation_velocity(
+    own_id: int, pos: Vec2, heard: Sequence[NodeState], min_separation_m: float, gain: float
+) -> Vec2:
+    """Short-range repulsion between actual positions (SPEC 6), from every drone heard,
+    whatever its channel: ``gain`` m/s per metre closer than ``min_separation_m``."""
+    vx = vy = 0.0
+    for s in heard:
+        if s.id == own_id or s.flags & Flag.ON_GROUND:
+            continue
+        dx, dy = pos[0] - s.pos[0], pos[1] - s.pos[1]
+        d = math.hypot(dx, dy)
+        if d >= min_separation_m:
+            continue
+        if d < 1e-6:
+            ux, uy = coincident_direction(own_id, s.id)
+        else:
+            ux, uy = dx / d, dy / d
+        push = gain * (min_separation_m - d)
+        vx += push * ux
+        vy += push * uy
+    return vx, vy
+
+
+def clamp_speed(v: Vec2, s_max: float) -> Vec2:
+    speed = math.hypot(*v)
+    if speed <= s_max or speed == 0.0:
+        return float(v[0]), float(v[1])
+    k = s_max / speed
+    return v[0] * k, v[1] * k
+
+
+def fence_velocity(pos: Vec2, v: Vec2, box: FieldBox, horizon_s: float) -> Vec2:
+    """``v`` clipped so that ``pos + v * horizon_s`` stays inside the geofence (SPEC 6); a
+    drone outside the fence is sent back toward it."""
+    x = min(max(pos[0] + v[0] * horizon_s, box.x_min), box.x_max)
+    y = min(max(pos[1] + v[1] * horizon_s, box.y_min), box.y_max)
+    return (x - pos[0]) / horizon_s, (y - pos[1]) / horizon_s
+
+
+def safe_velocity(
+    own_id: int,
+    pos: Vec2,
+    vf_velocity: Vec2,
+    heard: Sequence[NodeState],
+    box: FieldBox,
+    s_max: float,
+    min_separation_m: float,
+    separation_gain: float,
+    horizon_s: float,
+) -> tuple[Vec2, Vec2]:
+    """The horizontal setpoint: VF velocity plus separation, fenced, at most S_max.
+    Returns (setpoint, separation term)."""
+    sep = separation_velocity(own_id, pos, heard, min_separation_m, separation_gain)
+    v = clamp_speed((vf_velocity[0] + sep[0], vf_velocity[1] + sep[1]), s_max)
+    return clamp_speed(fence_velocity(pos, v, box, horizon_s), s_max), sep
+
+
+def climb_rate(altitude_m: float, target_m: float, gain: float, max_climb_m_s: float) -> float:
+    """The vertical term that holds the drone's altitude layer."""
+    return max(-max_climb_m_s, min(max_climb_m_s, gain * (target_m - altitude_m)))
+
+
+def _vec(row: np.ndarray) -> Vec2:
+    return float(row[0]), float(row[1])
+
+
+def role_of(is_root: bool) -> Role:
+    return Role.ROOT if is_root else Role.MONITOR

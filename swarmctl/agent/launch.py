@@ -1,0 +1,142 @@
+"""Building agents from a config, and running one or many of them in one process.
+
+``swarmctl agent`` runs one (the companion computer's job); ``swarmctl launch`` runs N as
+tasks of one event loop for mock and SITL fleets. Either way each agent has its own
+vehicle link and its own Zenoh session: agents of one process still meet only over Zenoh.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import msgspec
+
+from swarmctl.agent.runtime import AIRBORNE, Agent
+from swarmctl.config import Config
+from swarmctl.gossip.node import GossipNode
+from swarmctl.gossip.security import FleetKey
+from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
+from swarmctl.vehicle.link import open_link
+from swarmctl.vehicle.types import LinkSettings
+
+_log = logging.getLogger(__name__)
+OPEN_TIMEOUT_S = 15.0
+HOLD_ON_EXIT_S = 3.0
+
+
+class LaunchError(Exception):
+    """Something the operator must fix before agents can start (one line)."""
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    """How an agent's session reaches the others (see docs/zenoh.md)."""
+
+    file: str | None = None  # a configs/zenoh/*.json5
+    mode: str | None = None  # peer / client; None: the file's (peer if no file)
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+
+    async def open(self) -> ZenohTransport:
+        config = zenoh_config(
+            self.file, mode=self.mode, connect=self.connect, listen=self.listen,
+            multicast_scouting=False if not self.file else None,
+        )  # fmt: skip
+        try:
+            return await ZenohTransport.open(config, OPEN_TIMEOUT_S)
+        except TimeoutError:
+            raise LaunchError(f"zenoh session did not open within {OPEN_TIMEOUT_S:g} s") from None
+        except Exception as err:  # zenoh.ZError: bad endpoint, no router to connect to
+            raise LaunchError(f"cannot open a zenoh session: {err}") from None
+
+
+def fleet_key(config: Config) -> FleetKey:
+    if config.fleet is None:
+        raise LaunchError("config has no fleet section (origin, key_file, size): cannot fly")
+    try:
+        return FleetKey.from_file(config.fleet.key_file)
+    except ValueError as err:
+        raise LaunchError(str(err)) from None
+
+
+def link_settings(config: Config) -> LinkSettings:
+    """The link's options, with the fleet's origin and S_max as the speed clamp."""
+    if config.fleet is None:
+        raise LaunchError("config has no fleet section (origin, key_file, size): cannot fly")
+    speed = min(config.link.max_speed_m_s, config.uav.speed_m_s)
+    options = msgspec.structs.replace(config.link, max_speed_m_s=speed)
+    return LinkSettings.of(options, config.fleet.geo_origin)
+
+
+async def run_agent(agent: Agent) -> None:
+    """Run until cancelled; on the way out hold an airborne drone (so it does not wait for
+    the autopilot's failsafe) and close the link and the session."""
+    try:
+        await agent.gossip.start()
+        await agent.run()
+    finally:
+        if agent.hold_on_exit and agent.phase in AIRBORNE and agent.link.healthy:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(agent.link.hold(), HOLD_ON_EXIT_S)
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(agent.link.close(), 5.0)
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(agent.gossip.close(), 5.0)
+
+
+async def start_agents(
+    config: Config, ids: Sequence[int], vehicles: Sequence[str], zenoh: ZenohOptions
+) -> list[Agent]:
+    """Agents for ``ids``, each with its vehicle link and its own zenoh session (not yet
+    started). Everything the operator can get wrong is checked before any session opens."""
+    if len(ids) != len(vehicles):
+        raise LaunchError("one vehicle connection per agent id is needed")
+    key, settings = fleet_key(config), link_settings(config)
+    assert config.fleet is not None
+    try:
+        links = [open_link(vehicle, settings) for vehicle in vehicles]
+    except ValueError as err:
+        raise LaunchError(str(err)) from None
+    agents = []
+    for node_id, link in zip(ids, links, strict=True):
+        gossip = GossipNode(
+            await zenoh.open(), config.gossip, key, node_id, fleet_size=config.fleet.size
+        )
+        agents.append(Agent(node_id, link, gossip, config))
+    return agents
+
+
+async def launch(
+    config: Config,
+    ids: Sequence[int],
+    vehicles: Sequence[str],
+    zenoh: ZenohOptions,
+    stop: asyncio.Event | None = None,
+) -> None:
+    """Run the agents until ``stop`` is set or SIGINT/SIGTERM arrives."""
+    stop = stop or asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError, RuntimeError):  # not the main thread
+            loop.add_signal_handler(sig, stop.set)
+    agents = await start_agents(config, ids, vehicles, zenoh)
+    tasks = [asyncio.create_task(run_agent(a), name=f"agent {a.node_id}") for a in agents]
+    for task in tasks:  # one agent failing must not take the others down
+        task.add_done_callback(_report)
+    _log.info("%d agents running", len(agents))
+    try:
+        await stop.wait()
+    finally:
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+
+
+def _report(task: asyncio.Task[None]) -> None:
+    if not task.cancelled() and task.exception() is not None:
+        _log.error("%s ended: %r", task.get_name(), task.exception())

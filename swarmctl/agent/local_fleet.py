@@ -1,0 +1,133 @@
+"""A whole fleet on this machine: Zenoh router, sitl_mock vehicles, agents, an observer.
+
+For integration tests, benchmarks and the demo. Everything binds 127.0.0.1 (the router on
+a free port, the mock on ephemeral ports), multicast scouting is off, and ``close`` stops
+every part with deadlines, also after a failure. The vehicles' homes sit on a grid whose
+first corner is the field's centre, so the fleet starts inside the geofence.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import secrets
+import socket
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+import zenoh
+
+from sitl_mock.fleet import FleetConfig, SimVehicle
+from sitl_mock.modes import Personality
+from sitl_mock.server import FleetThread, MockServer
+from swarmctl.agent.launch import ZenohOptions, run_agent, start_agents
+from swarmctl.agent.runtime import Agent
+from swarmctl.config import Config
+from swarmctl.geo import enu_to_geodetic
+from swarmctl.gossip.node import GossipNode
+from swarmctl.gossip.security import FleetKey
+from swarmctl.router import router_config
+
+CLOSE_TIMEOUT_S = 10.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def mock_origin(config: Config) -> tuple[float, float, float]:
+    """Where the mock fleet's first home goes: the centre of the field (geodetic)."""
+    assert config.fleet is not None
+    box = config.field_box()
+    centre = ((box.x_min + box.x_max) / 2, (box.y_min + box.y_max) / 2)
+    return enu_to_geodetic(*centre, 0.0, config.fleet.geo_origin)
+
+
+@dataclass
+class LocalFleet:
+    config: Config
+    count: int
+    personality: Personality = Personality.PX4
+    spacing_m: float = 20.0
+    agents: list[Agent] = field(default_factory=list)
+    tasks: list[asyncio.Task[None]] = field(default_factory=list)
+    mock: FleetThread | None = None
+    observer: GossipNode | None = None
+    endpoint: str = ""
+    _router: zenoh.Session | None = None
+    _tmp: tempfile.TemporaryDirectory[str] | None = None
+
+    async def __aenter__(self) -> LocalFleet:
+        try:
+            await self._open()
+        except BaseException:
+            await self.close()
+            raise
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def _open(self) -> None:
+        if self.config.fleet is None:
+            raise ValueError("config has no fleet section")
+        self._tmp = tempfile.TemporaryDirectory(prefix="swarmctl-fleet-")
+        key_file = Path(self._tmp.name) / "fleet.key"
+        key_file.write_text(secrets.token_hex(32))
+        key_file.chmod(0o600)
+        fleet = msgspec.structs.replace(self.config.fleet, key_file=str(key_file), size=self.count)
+        self.config = msgspec.structs.replace(self.config, fleet=fleet)
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        router_conf, _ = router_config([self.endpoint])
+        self._router = await asyncio.wait_for(asyncio.to_thread(zenoh.open, router_conf), 15)
+        mock_config = FleetConfig(
+            self.count, self.personality, mock_origin(self.config), spacing_m=self.spacing_m
+        )
+        self.mock = FleetThread(MockServer(mock_config, base_port=0))
+        self.mock.start()
+        vehicles = [f"udpout:127.0.0.1:{port}" for port in self.mock.ports]
+        self.agents = await start_agents(self.config, range(self.count), vehicles, self.zenoh)
+        self.tasks = [
+            asyncio.create_task(run_agent(a), name=f"agent {a.node_id}") for a in self.agents
+        ]
+        transport = await self.zenoh.open()
+        key = FleetKey.from_file(key_file)
+        self.observer = GossipNode(transport, self.config.gossip, key, None, fleet_size=self.count)
+        await self.observer.start()
+
+    @property
+    def zenoh(self) -> ZenohOptions:
+        return ZenohOptions(mode="client", connect=(self.endpoint,))
+
+    async def kill(self, node_id: int, hold: bool = False) -> None:
+        """End one agent as a crash would (no hold), or cleanly; its session closes."""
+        agent = self.agents[node_id]
+        agent.hold_on_exit = hold
+        task = self.tasks[node_id]
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+
+    def vehicle(self, node_id: int) -> SimVehicle:
+        assert self.mock is not None
+        return self.mock.server.fleet.vehicles[node_id]
+
+    async def close(self) -> None:
+        for task in self.tasks:
+            task.cancel()
+        if self.tasks:
+            await asyncio.wait(self.tasks, timeout=CLOSE_TIMEOUT_S)
+        if self.observer is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self.observer.close(), CLOSE_TIMEOUT_S)
+        if self.mock is not None:
+            await asyncio.to_thread(self.mock.stop)
+        if self._router is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(asyncio.to_thread(self._router.close), CLOSE_TIMEOUT_S)
+        if self._tmp is not None:
+            self._tmp.cleanup()
+        self.tasks, self.observer, self.mock, self._router, self._tmp = [], None, None, None, None

@@ -1,0 +1,137 @@
+"""Which network a drone belongs to and who leads it: channel, role, root, beacon epoch.
+
+Pure bookkeeping with the time passed in. Channels keep their id for life (a channel is
+named after the root that founded it); when a root is lost the members elect a new one
+with ``core.network.elect_root`` (highest announced C, ties to the lowest id), and the
+winner's beacon carries a higher epoch than any before it. Two nodes that both think they
+lead a channel settle it by the beacon order (higher epoch, then lower root id), so the
+whole channel ends up following one root even if the members' views differed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarmctl.agent.control import Vec2, in_network
+from swarmctl.core.network import elect_root
+from swarmctl.gossip.messages import NodeState, Role, RootBeacon
+
+ELECTION_RESOLUTION = 0.1  # C values this close count as equal (then the lowest id wins)
+
+
+def beacon_rank(beacon: RootBeacon) -> tuple[int, int]:
+    """Beacons of one channel ordered: higher epoch first, then the lower root id."""
+    return beacon.epoch, -beacon.root
+
+
+@dataclass
+class Membership:
+    node_id: int
+    channel: int
+    is_root: bool
+    epoch: int = 0  # of the beacon this node follows (or sends)
+    target: Vec2 | None = None  # relocation target, when root
+    root_id: int | None = None  # the root followed (itself when root)
+    root_centre: Vec2 | None = None  # its centre, from its beacon
+    root_target: Vec2 | None = None
+    root_heard_at: float = -math.inf  # last fresh beacon of the channel
+    joined_at: float = 0.0  # when this node took its channel (the root-loss grace)
+    elections: int = 0
+
+    @classmethod
+    def start(cls, node_id: int, root_id: int, now: float) -> Membership:
+        is_root = node_id == root_id
+        return cls(
+            node_id,
+            root_id,
+            is_root,
+            epoch=1 if is_root else 0,
+            root_id=node_id if is_root else None,
+            joined_at=now,
+        )
+
+    # --- as root -----------------------------------------------------------------------
+    def beacon(self, centre: Vec2, t: float, seq: int) -> RootBeacon:
+        return RootBeacon(self.channel, self.node_id, t, seq, centre, self.target, self.epoch)
+
+    def relocate(self, point: Vec2) -> None:
+        if point != self.target:
+            self.target, self.epoch = point, self.epoch + 1
+
+    def reached(self, centre: Vec2) -> None:
+        """Clear the target once the centre is on it (the beacon then says 'holding')."""
+        if self.target is not None and math.dist(centre, self.target) < 1e-6:
+            self.target, self.epoch = None, self.epoch + 1
+
+    # --- commands ----------------------------------------------------------------------
+    def take_channel(self, channel: int, now: float) -> None:
+        """set_channel / merge_into: a new root when ``channel`` is my id, else a monitor
+        that waits for that channel's beacon. Repeating it changes nothing."""
+        as_root = channel == self.node_id
+        if channel == self.channel and as_root == self.is_root:
+            return
+        self.channel, self.is_root, self.target, self.joined_at = channel, as_root, None, now
+        self.epoch = max(self.epoch, 0) + 1 if as_root else 0
+        self.root_id = self.node_id if as_root else None
+        self.root_centre = self.root_target = None
+        self.root_heard_at = -math.inf
+
+    # --- hearing -----------------------------------------------------------------------
+    def hear_beacon(self, beacon: RootBeacon | None, heard_at: float) -> None:
+        """The channel's best fresh beacon (the gossip table keeps the best one) and when it
+        arrived: the root counts as heard then, not whenever the table is read."""
+        if beacon is None or beacon.channel != self.channel or beacon.root == self.node_id:
+            return
+        if self.is_root:
+            mine = (self.epoch, -self.node_id)
+            if beacon_rank(beacon) <= mine:
+                return  # I lead this channel; that one will step down when it hears me
+            self.is_root, self.target = False, None  # a better claim: follow it
+        self.root_id, self.epoch = beacon.root, beacon.epoch
+        self.root_centre, self.root_target = beacon.centre, beacon.target
+        self.root_heard_at = max(self.root_heard_at, heard_at)
+
+    def hear_root_state(self, heard: Sequence[NodeState], now: float) -> None:
+        """My root announces another channel as a monitor (it merged): follow it there."""
+        if self.is_root or self.root_id is None:
+            return
+        for s in heard:
+            if s.id == self.root_id and s.role is Role.MONITOR and s.channel != self.channel:
+                self.take_channel(s.channel, now)
+                return
+
+    def root_lost(
+        self, heard: Sequence[NodeState], now: float, timeout_s: float, grace_s: float
+    ) -> bool:
+        """No beacon for ``timeout_s`` after one was heard (or for ``grace_s`` after joining
+        when none ever was), or the root announced it is leaving."""
+        if self.is_root:
+            return False
+        leaving = any(s.id == self.root_id and not in_network(s) for s in heard)
+        if leaving:
+            return True
+        if self.root_heard_at == -math.inf:
+            return now - self.joined_at > grace_s
+        return now - self.root_heard_at > timeout_s
+
+    def elect(self, heard: Sequence[NodeState], my_cohesion: float, now: float) -> int:
+        """Pick the channel's new root among the members in the network (me included, the
+        lost root excluded); become it if it is me. Returns the winner's id."""
+        lost = self.root_id
+        rows = [s for s in heard if s.channel == self.channel and in_network(s) and s.id != lost]
+        ids = np.array([self.node_id, *(s.id for s in rows)], dtype=np.int64)
+        values = np.array([my_cohesion, *(s.cohesion for s in rows)])
+        values = np.round(values / ELECTION_RESOLUTION) * ELECTION_RESOLUTION
+        winner = elect_root(ids, values, np.ones(ids.size, dtype=np.bool_))
+        self.elections += 1
+        self.epoch += 1
+        if winner == self.node_id:
+            self.is_root, self.root_id, self.target = True, self.node_id, None
+        else:  # give the winner a root_timeout to be heard before electing again
+            self.root_id = winner
+        self.root_heard_at = now
+        return winner
