@@ -8,6 +8,7 @@ newest telemetry. Frames: swarm ENU, metres, m/s.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -153,7 +154,7 @@ def clamp_speed(v: Vec2, s_max: float) -> Vec2:
     speed = math.hypot(*v)
     if speed <= s_max or speed == 0.0:
         return float(v[0]), float(v[1])
-    k = s_max / speed
+    k = s_max / speed * (1.0 - 4 * sys.float_info.epsilon)  # never a rounding step above
     return v[0] * k, v[1] * k
 
 

@@ -20,7 +20,7 @@ from swarmctl.agent.control import Vec2, in_network
 from swarmctl.core.network import elect_root
 from swarmctl.gossip.messages import NodeState, Role, RootBeacon
 
-ELECTION_RESOLUTION = 0.1  # C values this close count as equal (then the lowest id wins)
+ELECTION_RESOLUTION = 0.1  # C rounded to this before comparing; among equals the lowest id wins
 
 
 def beacon_rank(beacon: RootBeacon) -> tuple[int, int]:

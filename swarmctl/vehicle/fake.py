@@ -1,10 +1,14 @@
 """An in-memory vehicle behind the ``VehicleLink`` interface, for unit tests of its users.
 
-``fake:`` or ``fake:home=E,N&deny=arm,takeoff&silent=1&manual=1``: home in the swarm
-frame (metres), operations to refuse (CommandDenied), ``silent`` for a vehicle that never
-sends a heartbeat (NoHeartbeat), and ``manual`` for a vehicle that only moves when the
-test calls ``step(dt_s)`` (otherwise its own task steps it in real time after
-``connect``). It flies the guarded setpoint exactly (no lag) and climbs at max_climb_m_s.
+``fake:`` or ``fake:home=E,N&deny=arm,takeoff&silent=1&manual=1&battery=0.2``: home in
+the swarm frame (metres), operations to refuse (CommandDenied), ``silent`` for a vehicle
+that never sends a heartbeat (NoHeartbeat), ``manual`` for a vehicle that only moves when
+the test calls ``step(dt_s)`` (otherwise its own task steps it in real time after
+``connect``), and the battery it reports (0..1, default 1; the ``battery`` attribute
+changes it later). It flies the guarded setpoint exactly (no lag) and climbs at
+max_climb_m_s. ``cut(True)`` silences it as a lost radio would: not ``healthy``, not
+``streaming``, no telemetry (``latest`` keeps the last snapshot), commands time out; the
+vehicle itself keeps flying. ``cut(False)`` brings it back.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ class FakeLink:
         self._deny = set(filter(None, options.get("deny", "").split(",")))
         self._silent = options.get("silent", "0") not in ("0", "")
         self._manual = options.get("manual", "0") not in ("0", "")
+        self.battery = float(options.get("battery", "1"))
+        self._cut = False
         self._settings, self._clock = settings, clock
         self._guard = SetpointGuard(settings, clock)
         self._broadcast = Broadcast()
@@ -54,11 +60,17 @@ class FakeLink:
 
     @property
     def healthy(self) -> bool:
-        return self._connected
+        return self._connected and not self._cut
+
+    def cut(self, silent: bool = True) -> None:
+        """Lose (``True``) or regain (``False``) the link to the vehicle."""
+        self._cut = silent
 
     def _refuse(self, operation: str) -> None:
         if not self._connected:
             raise CommandTimeout(f"{operation}: not connected")
+        if self._cut:
+            raise CommandTimeout(f"{operation}: link cut")
         if operation in self._deny:
             raise CommandDenied(operation, "DENIED", "fake vehicle told to refuse")
 
@@ -76,7 +88,7 @@ class FakeLink:
 
     @property
     def streaming(self) -> bool:
-        return self._connected and self.mode is FlightMode.GUIDED
+        return self.healthy and self.mode is FlightMode.GUIDED
 
     async def set_guided(self) -> None:
         self._refuse("set_guided")
@@ -131,7 +143,7 @@ class FakeLink:
         self._broadcast.close()
 
     def step(self, dt_s: float) -> Telemetry:
-        """Advance the vehicle by ``dt_s`` and publish its telemetry."""
+        """Advance the vehicle by ``dt_s`` and publish its telemetry (unless cut)."""
         e, n, u = self.position
         ve = vn = vu = 0.0
         if self.armed and self.mode is FlightMode.GUIDED:
@@ -150,7 +162,7 @@ class FakeLink:
         if self._climb_to is not None and abs(self.position.up_m - self._climb_to) < 1e-6:
             self._climb_to = None
         landed = LandedState.IN_AIR if self.position.up_m > 0.1 else LandedState.ON_GROUND
-        self._latest = Telemetry(
+        tel = Telemetry(
             time_s=self._clock(),
             position=self.position,
             altitude_rel_m=self.position.up_m,
@@ -159,13 +171,15 @@ class FakeLink:
             armed=self.armed,
             mode=self.mode,
             landed=landed,
-            battery_remaining=1.0,
+            battery_remaining=self.battery,
             battery_voltage_v=16.8,
             gps_fix=3,
             satellites=12,
         )
-        self._broadcast.publish(self._latest)
-        return self._latest
+        if not self._cut:
+            self._latest = tel
+            self._broadcast.publish(tel)
+        return tel
 
     async def _run(self) -> None:
         period = 1.0 / self._settings.telemetry_rate_hz

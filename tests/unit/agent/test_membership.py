@@ -1,0 +1,272 @@
+"""Channel, role, root and beacon epoch of one drone (swarmctl.agent.membership)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
+
+from swarmctl.agent.membership import ELECTION_RESOLUTION, Membership, beacon_rank
+from swarmctl.gossip.messages import Flag, NodeState, Role, RootBeacon
+
+TIMEOUT, GRACE = 3.0, 10.0
+
+
+def state(
+    node: int,
+    channel: int = 0,
+    cohesion: float = 30.0,
+    role: Role = Role.MONITOR,
+    flags: Flag = Flag.NONE,
+) -> NodeState:
+    return NodeState(
+        id=node,
+        channel=channel,
+        role=role,
+        t=0.0,
+        seq=1,
+        pos=(100.0 + node, 100.0),
+        centre=(100.0 + node, 100.0),
+        vel=(0.0, 0.0),
+        alt_m=20.0,
+        cohesion=cohesion,
+        battery=0.9,
+        mode="guided",
+        flags=int(flags),
+    )
+
+
+def beacon(channel: int, root: int, epoch: int, target=None, centre=(50.0, 60.0)) -> RootBeacon:
+    return RootBeacon(channel, root, 1.0, 1, centre, target, epoch)
+
+
+def test_start_as_root_or_monitor():
+    root = Membership.start(0, 0, now=5.0)
+    assert root.is_root and root.channel == 0 and root.epoch == 1 and root.root_id == 0
+    assert root.joined_at == 5.0 and root.target is None
+    member = Membership.start(4, 0, now=5.0)
+    assert not member.is_root and member.channel == 0 and member.epoch == 0
+    assert member.root_id is None and member.root_centre is None
+    assert member.root_heard_at == -math.inf
+    b = root.beacon((10.0, 20.0), 7.0, 3)
+    assert b == RootBeacon(0, 0, 7.0, 3, (10.0, 20.0), None, 1)
+
+
+def test_relocate_bumps_the_epoch_once_per_new_target():
+    m = Membership.start(0, 0, 0.0)
+    m.relocate((300.0, 300.0))
+    assert m.target == (300.0, 300.0) and m.epoch == 2
+    m.relocate((300.0, 300.0))  # the same target again (a retried command)
+    assert m.epoch == 2
+    m.relocate((400.0, 300.0))
+    assert m.target == (400.0, 300.0) and m.epoch == 3
+    assert m.beacon((0.0, 0.0), 1.0, 1).target == (400.0, 300.0)
+
+
+def test_reached_clears_the_target_only_on_arrival():
+    m = Membership.start(0, 0, 0.0)
+    m.reached((1.0, 1.0))  # no target: nothing to clear
+    assert m.target is None and m.epoch == 1
+    m.relocate((300.0, 300.0))
+    m.reached((299.0, 300.0))
+    assert m.target == (300.0, 300.0) and m.epoch == 2
+    m.reached((300.0, 300.0))
+    assert m.target is None and m.epoch == 3
+    assert m.beacon((300.0, 300.0), 1.0, 2).target is None
+
+
+def test_take_channel_of_my_own_id_makes_me_a_root():
+    m = Membership.start(3, 0, 0.0)
+    m.hear_beacon(beacon(0, 0, epoch=4), 1.0)
+    m.take_channel(3, now=2.0)
+    assert m.is_root and m.channel == 3 and m.root_id == 3 and m.joined_at == 2.0
+    assert m.epoch >= 1 and m.root_centre is None and m.target is None
+    epoch = m.epoch
+    m.take_channel(3, now=9.0)  # repeated: nothing changes
+    assert (m.is_root, m.channel, m.epoch, m.joined_at) == (True, 3, epoch, 2.0)
+
+
+def test_take_channel_of_another_id_makes_me_a_monitor_waiting_for_its_beacon():
+    m = Membership.start(0, 0, 0.0)
+    m.relocate((300.0, 300.0))
+    m.take_channel(7, now=4.0)
+    assert not m.is_root and m.channel == 7 and m.root_id is None and m.target is None
+    assert m.root_centre is None and m.root_heard_at == -math.inf and m.joined_at == 4.0
+    m.hear_beacon(beacon(7, 7, epoch=2), 5.0)
+    snapshot = (m.channel, m.is_root, m.root_id, m.epoch, m.root_heard_at, m.joined_at)
+    m.take_channel(7, now=6.0)  # repeated: still following the root it found
+    assert (m.channel, m.is_root, m.root_id, m.epoch, m.root_heard_at, m.joined_at) == snapshot
+
+
+def test_a_monitor_adopts_its_channels_beacon():
+    m = Membership.start(3, 0, 0.0)
+    m.hear_beacon(beacon(0, 0, epoch=2, target=(400.0, 410.0), centre=(55.0, 66.0)), 8.0)
+    assert m.root_id == 0 and m.epoch == 2 and m.root_heard_at == 8.0
+    assert m.root_centre == (55.0, 66.0) and m.root_target == (400.0, 410.0)
+    m.hear_beacon(None, 9.0)  # nothing fresh
+    m.hear_beacon(beacon(5, 5, epoch=9), 9.0)  # another channel's
+    assert m.root_id == 0 and m.epoch == 2 and m.root_heard_at == 8.0
+
+
+@pytest.mark.parametrize(
+    ("other", "steps_down"),
+    [
+        (beacon(0, 7, epoch=3), True),  # higher epoch
+        (beacon(0, 1, epoch=2), True),  # same epoch, lower root id
+        (beacon(0, 9, epoch=2), False),  # same epoch, higher root id
+        (beacon(0, 1, epoch=1), False),  # older epoch
+        (beacon(0, 5, epoch=2), False),  # my own beacon echoed back
+    ],
+)
+def test_a_root_steps_down_only_for_a_better_claim(other, steps_down):
+    # node 5 leads channel 0 (it won an election there), relocating
+    m = Membership(5, channel=0, is_root=True, epoch=2, target=(200.0, 200.0), root_id=5)
+    m.hear_beacon(other, 3.0)
+    assert m.is_root is not steps_down
+    if steps_down:
+        assert m.root_id == other.root and m.epoch == other.epoch and m.target is None
+        assert m.root_heard_at == 3.0
+    else:
+        assert m.root_id == 5 and m.epoch == 2 and m.target == (200.0, 200.0)
+    assert (beacon_rank(other) > (2, -5)) is steps_down
+
+
+def test_a_monitor_follows_its_root_into_the_channel_it_merged_into():
+    m = Membership.start(3, 0, 0.0)
+    m.hear_beacon(beacon(0, 0, epoch=1), 1.0)
+    m.hear_root_state([state(0, channel=0, role=Role.ROOT), state(4)], 2.0)
+    assert m.channel == 0  # still its root
+    m.hear_root_state([state(8, channel=6), state(0, channel=6, role=Role.ROOT)], 2.5)
+    assert m.channel == 0  # a root of another channel is not "my root merged"
+    m.hear_root_state([state(0, channel=6, role=Role.MONITOR)], 3.0)
+    assert m.channel == 6 and not m.is_root and m.root_id is None and m.joined_at == 3.0
+    root = Membership.start(0, 0, 0.0)
+    root.hear_root_state([state(0, channel=6)], 3.0)  # a root follows nobody
+    assert root.channel == 0 and root.is_root
+
+
+def test_root_lost_after_the_timeout_once_a_beacon_was_heard():
+    m = Membership.start(3, 0, now=0.0)
+    m.hear_beacon(beacon(0, 0, epoch=1), 1.0)
+    assert not m.root_lost([], 1.0 + TIMEOUT - 0.1, TIMEOUT, GRACE)
+    assert m.root_lost([], 1.0 + TIMEOUT + 0.1, TIMEOUT, GRACE)
+
+
+def test_root_lost_waits_for_the_grace_when_no_beacon_was_ever_heard():
+    m = Membership.start(3, 0, now=100.0)
+    assert not m.root_lost([], 100.0 + TIMEOUT + 1.0, TIMEOUT, GRACE)  # not the timeout
+    assert not m.root_lost([], 100.0 + GRACE - 0.1, TIMEOUT, GRACE)
+    assert m.root_lost([], 100.0 + GRACE + 0.1, TIMEOUT, GRACE)
+    m.take_channel(7, now=200.0)  # a new channel: a new grace
+    assert not m.root_lost([], 200.0 + GRACE - 0.1, TIMEOUT, GRACE)
+
+
+@pytest.mark.parametrize("flag", [Flag.LEAVING, Flag.VEHICLE_LINK_LOST, Flag.ON_GROUND])
+def test_root_lost_at_once_when_the_root_leaves(flag):
+    m = Membership.start(3, 0, now=0.0)
+    m.hear_beacon(beacon(0, 0, epoch=1), 1.0)
+    assert not m.root_lost([state(0, role=Role.ROOT)], 1.1, TIMEOUT, GRACE)
+    assert not m.root_lost([state(4, flags=flag)], 1.1, TIMEOUT, GRACE)  # not my root
+    assert m.root_lost([state(0, role=Role.ROOT, flags=flag)], 1.1, TIMEOUT, GRACE)
+    root = Membership.start(0, 0, 0.0)
+    assert not root.root_lost([], 1e6, TIMEOUT, GRACE)  # a root is never without one
+
+
+def member_of_lost_root(node: int = 3) -> Membership:
+    m = Membership.start(node, 0, now=0.0)
+    m.hear_beacon(beacon(0, 0, epoch=4), 1.0)
+    return m
+
+
+def test_elect_the_highest_cohesion():
+    m = member_of_lost_root()
+    heard = [state(1, cohesion=30.0), state(2, cohesion=36.0), state(4, cohesion=33.0)]
+    winner = m.elect(heard, my_cohesion=31.0, now=10.0)
+    assert winner == 2 and not m.is_root and m.root_id == 2
+    assert m.root_heard_at == 10.0 and m.elections == 1
+    assert not m.root_lost(heard, 10.0 + TIMEOUT - 0.1, TIMEOUT, GRACE)  # time to hear 2
+
+
+def test_near_ties_go_to_the_lowest_id():
+    m = member_of_lost_root(3)
+    # 36.02 and 35.98 are within ELECTION_RESOLUTION of each other: 2 wins over 8
+    heard = [state(8, cohesion=36.02), state(2, cohesion=35.98), state(1, cohesion=20.0)]
+    assert abs(36.02 - 35.98) < ELECTION_RESOLUTION
+    assert m.elect(heard, my_cohesion=30.0, now=10.0) == 2
+    # a clear difference still wins whatever the ids
+    m = member_of_lost_root(3)
+    heard = [state(8, cohesion=36.5), state(2, cohesion=35.9)]
+    assert m.elect(heard, my_cohesion=30.0, now=10.0) == 8
+
+
+def test_elect_excludes_the_lost_root_other_channels_and_leaving_nodes():
+    m = member_of_lost_root(3)
+    heard = [
+        state(0, cohesion=40.0, role=Role.ROOT),  # the lost root
+        state(1, channel=5, cohesion=39.0),  # another channel
+        state(2, cohesion=38.0, flags=Flag.LEAVING),
+        state(4, cohesion=38.0, flags=Flag.VEHICLE_LINK_LOST),
+        state(6, cohesion=37.0, flags=Flag.ON_GROUND),
+        state(7, cohesion=31.0, flags=Flag.HOLDING | Flag.LOW_BATTERY),  # still in
+        state(9, cohesion=30.0),
+    ]
+    assert m.elect(heard, my_cohesion=25.0, now=10.0) == 7
+
+
+def test_winning_the_election_makes_me_root_with_a_higher_epoch():
+    m = member_of_lost_root(3)
+    before = m.epoch
+    heard = [state(1, cohesion=30.0), state(4, cohesion=33.0)]
+    assert m.elect(heard, my_cohesion=35.0, now=10.0) == 3
+    assert m.is_root and m.root_id == 3 and m.target is None and m.epoch > before
+    b = m.beacon((100.0, 100.0), 10.0, 1)
+    assert b.root == 3 and b.channel == 0 and beacon_rank(b) > beacon_rank(beacon(0, 0, 4))
+    assert not m.root_lost([], 1e6, TIMEOUT, GRACE)
+    # a member that elected me follows my beacon (its epoch is not above mine)
+    other = member_of_lost_root(4)
+    assert other.elect([state(3, cohesion=35.0), state(1, cohesion=30.0)], 33.0, 10.0) == 3
+    other.hear_beacon(b, 11.0)
+    assert other.root_id == 3 and other.epoch == b.epoch and not other.is_root
+
+
+def test_alone_i_elect_myself():
+    m = member_of_lost_root(3)
+    assert m.elect([], my_cohesion=0.0, now=10.0) == 3 and m.is_root
+
+
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(1, 60),
+            st.floats(0.0, 40.0),
+            st.sampled_from([Flag.NONE, Flag.LEAVING, Flag.HOLDING, Flag.ON_GROUND]),
+            st.sampled_from([0, 0, 0, 5]),
+        ),
+        min_size=2,
+        max_size=12,
+        unique_by=lambda r: r[0],
+    ),
+    st.data(),
+)
+def test_members_with_the_same_view_elect_the_same_node(rows, data):
+    """Every member computes the winner from the same states (each one's own C being the
+    one it announces): they all pick the same node, and it is one of the candidates."""
+    view = [state(i, channel=ch, cohesion=c, flags=f) for i, c, f, ch in rows]
+    view.append(state(0, cohesion=40.0, role=Role.ROOT, flags=Flag.LEAVING))  # the lost root
+    members = [s for s in view if s.channel == 0 and s.id != 0 and not s.flags & Flag.LEAVING]
+    members = [s for s in members if not s.flags & Flag.ON_GROUND]
+    assume(len(members) >= 2)
+    a, b = data.draw(st.lists(st.sampled_from(members), min_size=2, max_size=2, unique=True))
+    winners = set()
+    for me in (a, b):
+        m = member_of_lost_root(me.id)
+        assert m.root_lost(view, 2.0, TIMEOUT, GRACE)  # the root announced LEAVING
+        winners.add(m.elect([s for s in view if s.id != me.id], me.cohesion, 2.0))
+    assert len(winners) == 1
+    (winner,) = winners
+    assert winner in {s.id for s in members}
+    best = max(s.cohesion for s in members)
+    w = next(s for s in members if s.id == winner)
+    assert w.cohesion >= best - ELECTION_RESOLUTION
