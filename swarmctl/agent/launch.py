@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import signal
 from collections.abc import Sequence
@@ -16,7 +17,8 @@ from dataclasses import dataclass
 
 import msgspec
 
-from swarmctl.agent.runtime import AIRBORNE, Agent
+from swarmctl.agent.phases import AIRBORNE, Phase
+from swarmctl.agent.runtime import Agent
 from swarmctl.config import Config
 from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey
@@ -80,7 +82,8 @@ async def run_agent(agent: Agent) -> None:
         await agent.gossip.start()
         await agent.run()
     finally:
-        if agent.hold_on_exit and agent.phase in AIRBORNE and agent.link.healthy:
+        airborne = agent.phase in AIRBORNE or agent.phase is Phase.TAKING_OFF
+        if agent.hold_on_exit and airborne and agent.link.healthy:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(agent.link.hold(), HOLD_ON_EXIT_S)
         with contextlib.suppress(Exception):
@@ -102,12 +105,19 @@ async def start_agents(
         links = [open_link(vehicle, settings) for vehicle in vehicles]
     except ValueError as err:
         raise LaunchError(str(err)) from None
-    agents = []
-    for node_id, link in zip(ids, links, strict=True):
-        gossip = GossipNode(
-            await zenoh.open(), config.gossip, key, node_id, fleet_size=config.fleet.size
-        )
-        agents.append(Agent(node_id, link, gossip, config))
+    agents: list[Agent] = []
+    try:
+        for node_id, link, vehicle in zip(ids, links, vehicles, strict=True):
+            gossip = GossipNode(
+                await zenoh.open(), config.gossip, key, node_id, fleet_size=config.fleet.size
+            )
+            reopen = functools.partial(open_link, vehicle, settings)
+            agents.append(Agent(node_id, link, gossip, config, reopen=reopen))
+    except BaseException:  # nothing half-done: close the sessions already open
+        for agent in agents:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(agent.gossip.close(), 5.0)
+        raise
     return agents
 
 

@@ -4,22 +4,21 @@ Four concurrent loops share one state: the *force* loop runs the VF step every d
 (``control.force_update``, the simulator's code); the *safety* loop turns the newest VF
 velocity into the setpoint at 10 Hz (separation, geofence, altitude layer, S_max) so the
 link's watchdog sees a live controller; the *publish* loop sends the drone's NodeState
-(and, as root, its RootBeacon); the *supervisor* runs flight operations one at a time
-(take off, hold, resume, land, RTL) and the failsafes of SPEC 6 (vehicle link loss,
-pilot takeover, low battery, isolation, root loss).
+(and, as root, its RootBeacon); the *supervisor* runs the failsafes of SPEC 6 (vehicle
+link loss, pilot takeover, low battery, isolation, root loss) and starts the flight
+operations (``operations.py``), one at a time. An error in one tick is logged and counted;
+it never stops the loops.
 """
 
 from __future__ import annotations
 
 import asyncio
-import enum
 import logging
 import math
 import time
-from collections import deque
-from collections.abc import Awaitable, Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable
 
+from swarmctl.agent import operations as ops
 from swarmctl.agent.control import (
     ForceUpdate,
     Own,
@@ -27,44 +26,20 @@ from swarmctl.agent.control import (
     Vec2,
     climb_rate,
     force_update,
+    in_network,
     role_of,
     safe_velocity,
 )
 from swarmctl.agent.membership import Membership
+from swarmctl.agent.phases import AIRBORNE, VF_PHASES, LoopStats, Phase
 from swarmctl.config import Config
-from swarmctl.gossip.messages import Ack, Action, Command, ControlTrace, Flag, NodeState
+from swarmctl.gossip.messages import Ack, Command, ControlTrace, Flag, NodeState
 from swarmctl.gossip.node import GossipNode
 from swarmctl.vehicle.link import VehicleLink
-from swarmctl.vehicle.types import LandedState, Telemetry, VehicleError
+from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
 
 _log = logging.getLogger(__name__)
-
-
-class Phase(enum.StrEnum):
-    CONNECTING = "connecting"  # no heartbeat or not ready yet
-    ON_GROUND = "on_ground"  # ready, waiting for takeoff
-    TAKING_OFF = "taking_off"
-    JOINING = "joining"  # airborne in velocity control, waiting for its root's beacon
-    MONITORING = "monitoring"  # flying the VF scheme
-    HOLDING = "holding"  # autopilot hold (command, isolation): see hold_reason
-    PILOT = "pilot"  # someone took the vehicle out of GUIDED/OFFBOARD: hands off
-    RETURNING = "returning"  # RTL
-    LANDING = "landing"
-    LINK_LOST = "link_lost"  # the autopilot is silent: not advertised as alive
-
-
-VF_PHASES = frozenset({Phase.JOINING, Phase.MONITORING})
-AIRBORNE = frozenset({*VF_PHASES, Phase.HOLDING, Phase.PILOT, Phase.RETURNING, Phase.LANDING})
-FLIGHT_ACTIONS = frozenset({Action.TAKEOFF, Action.HOLD, Action.RESUME, Action.LAND, Action.RTL})
-
-
-@dataclass
-class LoopStats:
-    """How well the force loop keeps its schedule (for benchmarks and the debug trace)."""
-
-    updates: int = 0
-    overruns: int = 0  # periods skipped because an update came more than dT_m late
-    lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=600))
+LOG_EVERY_S = 10.0
 
 
 class Agent:
@@ -75,79 +50,99 @@ class Agent:
         gossip: GossipNode,
         config: Config,
         clock: Callable[[], float] = time.time,
+        reopen: Callable[[], VehicleLink] | None = None,
     ) -> None:
+        """``clock`` is the fleet's shared clock (circle phase, message times); durations
+        run on ``time.monotonic``, as the links stamp their telemetry. ``reopen`` makes a
+        fresh link after a failed connect or a released one (None: retry the same)."""
         self.node_id, self.link, self.gossip, self.config = node_id, link, gossip, config
-        self._clock = clock
-        self._settings, self._params = config.agent, config.vf_params()
-        self._box = config.field_box()
+        self._clock, self._mono, self._reopen = clock, time.monotonic, reopen
+        self.settings, self.params = config.agent, config.vf_params()
+        self.box = config.field_box()
         self.phase = Phase.CONNECTING
+        self.phase_at = time.monotonic()
         self.hold_reason = ""
         self.membership = Membership.start(node_id, config.uav.root_id, clock())
         self.centre: Vec2 | None = None
         self.cohesion = 0.0
         self.leaving = False
+        self.stopping = False  # a hold/land/RTL is under way: no VF setpoints meanwhile
         self.hold_on_exit = True  # run_agent holds an airborne drone when the agent ends
+        self.took_off = False  # auto_takeoff acts once: a drone that landed stays landed
         self.stats = LoopStats()
         self.last_update: ForceUpdate | None = None
+        self.errors = 0
         self._vf_velocity: Vec2 = (0.0, 0.0)
+        self._vf_at = -math.inf  # monotonic time of the last force update
         self._separation: Vec2 = (0.0, 0.0)
         self._setpoint: Vec2 = (0.0, 0.0)
-        self._heard_at = clock()  # last time it heard a neighbour or its root
-        self._held_isolated_at: float | None = None
-        self._leave_at: float | None = None
-        self._before_link_loss = Phase.CONNECTING
-        self._op: asyncio.Task[tuple[bool, str]] | None = None
-        self._op_name = ""
+        self.heard_at = clock()  # last time it heard a neighbour or its root
+        self.held_isolated_at: float | None = None
+        self.leave_at: float | None = None
+        self.retry_at = -math.inf  # monotonic: no failsafe operation before this
+        self._lost_at = self._back_at = math.nan
+        self.op: asyncio.Task[tuple[bool, str]] | None = None
+        self.op_name = ""
         self._beacon_seq = 0
+        self._last_log: dict[str, float] = {}
 
     # --- lifecycle ---------------------------------------------------------------------
     async def run(self) -> None:
-        """Connect, then fly until cancelled; closing the link and session is the caller's."""
+        """Fly until cancelled; closing the link and the session is the caller's."""
         self.gossip.serve_commands(self.handle_command)
-        await self._connect()
-        async with asyncio.TaskGroup() as tasks:
-            tasks.create_task(self._force_loop())
-            tasks.create_task(self._safety_loop())
-            tasks.create_task(self._publish_loop())
-            tasks.create_task(self._supervise_loop())
-            if self._settings.auto_takeoff and self.phase is Phase.ON_GROUND:
-                self._start_op(Action.TAKEOFF)
+        try:
+            async with asyncio.TaskGroup() as tasks:
+                tasks.create_task(self._every(1.0 / self.settings.safety_rate_hz, self.safety_tick))
+                tasks.create_task(self._every(1.0 / self.settings.state_rate_hz, self.publish))
+                tasks.create_task(self._every(0.2, self.supervise))
+                tasks.create_task(self._force_loop())
+        finally:
+            if self.op is not None:
+                self.op.cancel()
+                await asyncio.gather(self.op, return_exceptions=True)
 
-    async def _connect(self) -> None:
-        s = self._settings
+    async def _every(self, period_s: float, tick: Callable[[], None]) -> None:
         while True:
-            try:
-                await self.link.connect(s.connect_timeout_s)
-                await self.link.wait_ready(s.ready_timeout_s)
-                break
-            except VehicleError as err:
-                self._event("vehicle not ready", error=str(err))
-                await asyncio.sleep(s.reconnect_s)
-        tel = self.link.latest
-        if tel is not None and tel.landed is LandedState.IN_AIR:  # restarted mid-flight
-            self._event("vehicle already airborne: rejoining")
-            await self._enter_velocity_control()
-        else:
-            self._set_phase(Phase.ON_GROUND)
+            self._guarded(tick)
+            await asyncio.sleep(period_s)
 
-    # --- the force loop ----------------------------------------------------------------
+    def _guarded(self, tick: Callable[[], None]) -> None:
+        try:
+            tick()
+        except Exception as err:  # a bug or bad data in one tick must not stop the drone's loops
+            self.errors += 1
+            self.event(f"{tick.__name__} failed", once_per="tick error", error=repr(err))
+
     async def _force_loop(self) -> None:
-        dt = self._params.dt
-        due = math.ceil(self._clock() / dt) * dt  # on the shared clock's dT_m grid
+        """Every dT_m on the monotonic clock (a stepped wall clock must not stall it)."""
+        dt = self.params.dt
+        due = self._mono()
         while True:
-            await asyncio.sleep(max(0.0, due - self._clock()))
-            now = self._clock()
+            await asyncio.sleep(min(dt, max(0.0, due - self._mono())))
+            now = self._mono()
             late = now - due
+            if late < 0:  # woke early (cannot happen on a monotonic clock, but be safe)
+                continue
             self.stats.lateness_s.append(late)
             if late > dt:
                 self.stats.overruns += int(late // dt)
                 due += dt * int(late // dt)
             due += dt
-            self.force_tick(now)
+            self._guarded(self.force_tick)
 
-    def force_tick(self, now: float) -> None:
-        """One VF period: hear the network, step, remember the velocity, explain it."""
+    # --- what it knows -----------------------------------------------------------------
+    def telemetry(self) -> Telemetry | None:
+        """The newest snapshot if it is fresh and finite; None means 'position unknown'."""
         tel = self.link.latest
+        if tel is None or self._mono() - tel.time_s > self.settings.telemetry_timeout_s:
+            return None
+        p = tel.position
+        if not all(math.isfinite(v) for v in (p.east_m, p.north_m, p.up_m, tel.altitude_rel_m)):
+            return None
+        return tel
+
+    def hear(self, now: float) -> list[NodeState]:
+        """Fresh states, the channel's beacon, and whether the drone is isolated."""
         heard = self.gossip.neighbours()
         m = self.membership
         entry = self.gossip.beacon_entry(m.channel)
@@ -159,352 +154,252 @@ class Agent:
         if (heard if m.is_root else any(s.channel == m.channel for s in heard)) or (
             now - m.root_heard_at < 1.0
         ):
-            self._heard_at = now
+            self.heard_at = now
+        return heard
+
+    # --- the force loop ----------------------------------------------------------------
+    def force_tick(self) -> None:
+        """One VF period: hear the network, step, remember the velocity, explain it."""
+        now, m = self._clock(), self.membership
+        heard = self.hear(now)
+        tel = self.telemetry()
         if tel is None or self.phase not in VF_PHASES:
             self._vf_velocity = (0.0, 0.0)
             return
         pos = (tel.position.east_m, tel.position.north_m)
         centre = self.centre or pos
         if self.phase is Phase.JOINING and (m.is_root or m.root_centre is not None):
-            self._set_phase(Phase.MONITORING)
+            self.set_phase(Phase.MONITORING)
         own = Own(self.node_id, m.channel, m.is_root, pos, centre)
         root = RootView(centre, m.target) if m.is_root else RootView(m.root_centre, m.root_target)
         upd = force_update(
-            own, heard, root, now, self._params, self._box, self.config.uav.comm_range_m
+            own, heard, root, now, self.params, self.box, self.config.uav.comm_range_m
         )
         self.centre, self.cohesion, self.last_update = upd.centre, upd.cohesion, upd
         if m.is_root:
             m.reached(upd.centre)
-        self._vf_velocity = upd.velocity
+        self._vf_velocity, self._vf_at = upd.velocity, self._mono()
         self.stats.updates += 1
         self.safety_tick()
         self.gossip.publish_trace(
             ControlTrace(
-                self.node_id,
-                now,
-                self.phase.value,
-                upd.neighbours,
-                upd.f_circle,
-                upd.f_formation,
-                upd.f_cohesion,
-                upd.velocity,
-                self._separation,
-                self._setpoint,
+                self.node_id, now, self.phase.value, upd.neighbours, upd.f_circle,
+                upd.f_formation, upd.f_cohesion, upd.velocity, self._separation, self._setpoint,
             )
-        )
+        )  # fmt: skip
 
     # --- the safety loop ---------------------------------------------------------------
-    async def _safety_loop(self) -> None:
-        period = 1.0 / self._settings.safety_rate_hz
-        while True:
-            await asyncio.sleep(period)
-            self.safety_tick()
-
     def safety_tick(self) -> None:
         """Refresh the setpoint from the newest position: VF velocity + separation, fenced,
-        clamped, and the climb toward the altitude layer. Only in velocity control."""
-        tel = self.link.latest
-        if tel is None or self.phase not in VF_PHASES or not self.link.streaming:
+        clamped, and the climb toward the altitude layer. Only in velocity control; with
+        no fresh position, or a VF velocity older than 1.5 periods, the drone stops."""
+        if self.phase not in VF_PHASES or self.stopping or not self.link.streaming:
             return
-        s = self._settings
+        tel = self.telemetry()
+        if tel is None:
+            self.link.set_velocity_enu(0.0, 0.0, 0.0)
+            return
+        s, dt = self.settings, self.params.dt
         pos = (tel.position.east_m, tel.position.north_m)
-        vf = self._vf_velocity if self.phase is Phase.MONITORING else (0.0, 0.0)
+        fresh = self._mono() - self._vf_at <= 1.5 * dt
+        vf = self._vf_velocity if self.phase is Phase.MONITORING and fresh else (0.0, 0.0)
         setpoint, self._separation = safe_velocity(
-            self.node_id,
-            pos,
-            vf,
-            self.gossip.neighbours(),
-            self._box,
-            self._params.s_max,
-            s.min_separation_m,
-            s.separation_gain,
-            self._params.dt,
-        )
+            self.node_id, pos, vf, self.gossip.neighbours(), self.box, self.params.s_max,
+            s.min_separation_m, s.separation_gain, dt,
+        )  # fmt: skip
         self._setpoint = setpoint
         up = climb_rate(
-            tel.altitude_rel_m,
-            s.layer_altitude(self.node_id),
-            s.vertical_gain,
+            tel.altitude_rel_m, s.layer_altitude(self.node_id), s.vertical_gain,
             self.config.link.max_climb_m_s,
-        )
+        )  # fmt: skip
         self.link.set_velocity_enu(setpoint[0], setpoint[1], up)
 
     # --- publishing --------------------------------------------------------------------
-    async def _publish_loop(self) -> None:
-        period = 1.0 / self._settings.state_rate_hz
-        while True:
-            self.publish()
-            await asyncio.sleep(period)
-
-    def state(self, tel: Telemetry, now: float) -> NodeState:
+    def state(self, tel: Telemetry, now: float, fresh: bool) -> NodeState:
         m, p = self.membership, tel.position
         flags = Flag.NONE
         if self.leaving or self.phase in (Phase.PILOT, Phase.RETURNING, Phase.LANDING):
             flags |= Flag.LEAVING
         if self.phase is Phase.HOLDING:
             flags |= Flag.HOLDING
-        if self.phase in (Phase.CONNECTING, Phase.ON_GROUND, Phase.TAKING_OFF):
+        if self.phase is Phase.CONNECTING or tel.landed is LandedState.ON_GROUND:
             flags |= Flag.ON_GROUND
-        if self._battery_low(tel):
+        if not fresh:
+            flags |= Flag.VEHICLE_LINK_LOST  # heartbeats but no position: do not count on it
+        if self.battery_low(tel):
             flags |= Flag.LOW_BATTERY
         pos = (p.east_m, p.north_m)
         return NodeState(
-            id=self.node_id,
-            channel=m.channel,
-            role=role_of(m.is_root),
-            t=now,
-            seq=self.gossip.next_seq(),
-            pos=pos,
-            centre=self.centre or pos,
-            vel=(tel.velocity.east_m, tel.velocity.north_m),
-            alt_m=p.up_m,
-            cohesion=self.cohesion,
-            battery=tel.battery_remaining,
-            mode=tel.mode.value,
-            flags=int(flags),
-            phase=self.phase.value,
-        )
+            id=self.node_id, channel=m.channel, role=role_of(m.is_root), t=now,
+            seq=self.gossip.next_seq(), pos=pos, centre=self.centre or pos,
+            vel=(tel.velocity.east_m, tel.velocity.north_m), alt_m=p.up_m,
+            cohesion=self.cohesion, battery=tel.battery_remaining, mode=tel.mode.value,
+            flags=int(flags), phase=self.phase.value,
+        )  # fmt: skip
 
     def publish(self) -> None:
         tel = self.link.latest
         if tel is None or self.phase in (Phase.LINK_LOST, Phase.CONNECTING):
             return
-        now = self._clock()
-        self.gossip.publish_state(self.state(tel, now))
+        now, fresh = self._clock(), self.telemetry() is not None
+        self.gossip.publish_state(self.state(tel, now, fresh))
         m = self.membership
         if m.is_root and not self.leaving and self.phase in (*VF_PHASES, Phase.HOLDING):
             self._beacon_seq += 1
             centre = self.centre or (tel.position.east_m, tel.position.north_m)
             self.gossip.publish_beacon(m.beacon(centre, now, self._beacon_seq))
 
-    # --- commands ----------------------------------------------------------------------
     async def handle_command(self, cmd: Command) -> Ack:
-        """Every command is idempotent: asking for the state the drone is in is 'ok'."""
-        me, m, now = self.node_id, self.membership, self._clock()
-        if cmd.action is Action.RELOCATE:
-            if not m.is_root or cmd.point is None:
-                why = f"not the root of channel {m.channel}" if cmd.point else "no point given"
-                return Ack(cmd.id, me, False, why)
-            if not self._inside_fence(cmd.point):
-                return Ack(cmd.id, me, False, f"target {cmd.point} is outside the geofence")
-            m.relocate(cmd.point)
-            self._event("relocating", target=cmd.point)
-            return Ack(cmd.id, me, True, f"relocating channel {m.channel}")
-        if cmd.action in (Action.SET_CHANNEL, Action.MERGE_INTO):
-            if cmd.channel is None:
-                return Ack(cmd.id, me, False, "no channel given")
-            m.take_channel(cmd.channel, now)
-            self._event("channel", channel=m.channel, root=m.is_root)
-            return Ack(cmd.id, me, True, f"channel {m.channel} as {role_of(m.is_root).value}")
-        refusal = self._refuse_flight(cmd.action)
-        if refusal is not None:
-            return Ack(cmd.id, me, refusal[0], refusal[1])
-        op = self._start_op(cmd.action)
-        await asyncio.wait({op}, timeout=self.config.gossip.command_timeout_s * 0.75)
-        if not op.done():
-            return Ack(cmd.id, me, True, f"{cmd.action.value} in progress")
-        if op.cancelled():
-            return Ack(cmd.id, me, False, f"{cmd.action.value} replaced by a newer operation")
-        ok, reason = op.result()
-        return Ack(cmd.id, me, ok, reason)
-
-    def _refuse_flight(self, action: Action) -> tuple[bool, str] | None:
-        """(ok, reason) when the action needs no operation (done already, or impossible)."""
-        phase, airborne = self.phase, self.phase in AIRBORNE
-        if self._op is not None and not self._op.done() and self._op_name == action.value:
-            return None  # the same operation again: wait on it
-        if phase in (Phase.CONNECTING, Phase.LINK_LOST):
-            return False, f"vehicle not available ({phase.value})"
-        if action is Action.TAKEOFF:
-            if airborne or phase is Phase.TAKING_OFF:
-                return True, f"already airborne ({phase.value})"
-            return None
-        if not airborne and phase is not Phase.TAKING_OFF:
-            return (
-                (True, "already on the ground")
-                if action is Action.LAND
-                else (False, f"on the ground: send {Action.TAKEOFF.value} first")
-            )
-        done = {
-            Action.HOLD: phase is Phase.HOLDING and self.hold_reason == "command",
-            Action.RESUME: phase in VF_PHASES,
-            Action.LAND: phase is Phase.LANDING,
-            Action.RTL: phase is Phase.RETURNING,
-        }
-        if done[action]:
-            return True, f"already {phase.value}"
-        if action is Action.RESUME and self.leaving:
-            return False, "leaving the network (low battery)"
-        return None
-
-    # --- flight operations (one at a time; a new one replaces the running one) ----------
-    def _start_op(self, action: Action, reason: str = "command") -> asyncio.Task[tuple[bool, str]]:
-        ops: dict[Action, Callable[[], Awaitable[None]]] = {
-            Action.TAKEOFF: self._takeoff,
-            Action.HOLD: lambda: self._hold(reason),
-            Action.RESUME: self._enter_velocity_control,
-            Action.LAND: self._land,
-            Action.RTL: self._rtl,
-        }
-        if self._op is not None and not self._op.done():
-            if self._op_name == action.value:
-                return self._op
-            self._op.cancel()
-        self._op_name = action.value
-        self._op = asyncio.get_running_loop().create_task(self._run_op(action, ops[action]))
-        return self._op
-
-    async def _run_op(self, action: Action, op: Callable[[], Awaitable[None]]) -> tuple[bool, str]:
-        try:
-            await op()
-        except VehicleError as err:
-            self._event("operation failed", operation=action.value, error=str(err))
-            return False, f"{action.value}: {err}"
-        return True, f"{action.value}: {self.phase.value}"
-
-    async def _takeoff(self) -> None:
-        self._set_phase(Phase.TAKING_OFF)
-        try:
-            await self.link.arm()
-            await self.link.takeoff(self._settings.layer_altitude(self.node_id))
-        except VehicleError:
-            tel = self.link.latest
-            airborne = tel is not None and tel.landed is LandedState.IN_AIR
-            self._set_phase(Phase.HOLDING if airborne else Phase.ON_GROUND)
-            raise
-        await self._enter_velocity_control()
-
-    async def _enter_velocity_control(self) -> None:
-        await self.link.set_guided()
-        tel = self.link.latest
-        if self.centre is None and tel is not None:
-            self.centre = (tel.position.east_m, tel.position.north_m)
-        self.hold_reason = ""
-        self._held_isolated_at = None
-        self._heard_at = self._clock()
-        # the root-loss grace runs from here: not while it waited on the ground or held
-        self.membership.joined_at = max(self.membership.joined_at, self._heard_at)
-        self._set_phase(Phase.JOINING)
-
-    async def _hold(self, reason: str) -> None:
-        await self.link.hold()
-        self.hold_reason = reason
-        self._held_isolated_at = self._clock() if reason == "isolated" else None
-        self._set_phase(Phase.HOLDING)
-
-    async def _land(self) -> None:
-        await self.link.land()
-        self._set_phase(Phase.LANDING)
-
-    async def _rtl(self) -> None:
-        await self.link.rtl()
-        self._set_phase(Phase.RETURNING)
+        return await ops.handle_command(self, cmd)
 
     # --- the supervisor: failsafes -----------------------------------------------------
-    async def _supervise_loop(self) -> None:
-        while True:
-            await asyncio.sleep(0.2)
-            self.supervise(self._clock())
-
-    def supervise(self, now: float) -> None:
-        s, tel = self._settings, self.link.latest
-        busy = self._op is not None and not self._op.done()
+    def supervise(self) -> None:
+        now, mono = self._clock(), self._mono()
+        busy = self.op is not None and not self.op.done()
+        if self.phase is Phase.CONNECTING:
+            if not busy:
+                ops.start(self, ops.connect)
+            return
+        if self.phase is Phase.ON_GROUND and self.settings.auto_takeoff and not self.took_off:
+            if not busy:
+                ops.start(self, ops.takeoff)
+            return
         if self.phase is not Phase.LINK_LOST and not self.link.healthy:
-            self._link_lost()
+            self._link_lost(mono)
             return
         if self.phase is Phase.LINK_LOST:
-            if self.link.healthy:
-                self._link_back(tel)
+            self._while_link_lost(mono)
             return
+        tel = self.telemetry()
         if tel is None or busy:
             return
-        if self.phase in VF_PHASES and not self.link.streaming:
-            self._set_phase(Phase.PILOT)  # mode changed under us: never fight the pilot
-            self._event("control lost: hands off until resume", mode=tel.mode.value)
+        if self._taken_over(tel):
+            self.set_phase(Phase.PILOT)  # someone else flies it now: never fight them
+            self.event("control lost: hands off until resume", mode=tel.mode.value)
             return
-        if self.phase in (Phase.LANDING, Phase.RETURNING) and tel.landed is LandedState.ON_GROUND:
-            self._set_phase(Phase.ON_GROUND)
+        if self.phase in AIRBORNE and tel.landed is LandedState.ON_GROUND and not tel.armed:
+            self.set_phase(Phase.ON_GROUND)
+            self.leaving = self.leaving and self.battery_low(tel)
             return
+        if mono < self.retry_at:
+            return
+        self.hear(now)
         self._check_battery(tel, now)
         self._check_isolation(now)
-        m = self.membership
-        if self.phase not in VF_PHASES:
-            return
-        # hear the beacon at this rate too: if only the force loop did (once per dT_m), a
-        # root_timeout_s <= dT_m would lose a live root between two of its periods
-        entry = self.gossip.beacon_entry(m.channel)
-        if entry is not None:
-            m.hear_beacon(entry[1], entry[0])
-        if m.root_lost(self.gossip.neighbours(), now, s.root_timeout_s, s.isolation_timeout_s):
-            lost = m.root_id
-            winner = m.elect(self.gossip.neighbours(), self.cohesion, now)
-            self._event("root lost: election", lost=lost, winner=winner, epoch=m.epoch)
+        self._check_root(now)
+
+    def _taken_over(self, tel: Telemetry) -> bool:
+        """The autopilot is in a mode this agent did not put it in (judged on telemetry
+        from at least a second after the agent's own last change)."""
+        if self.stopping or tel.time_s < self.phase_at + 1.0:
+            return False
+        if self.phase in VF_PHASES:
+            return not self.link.streaming
+        expected = {
+            Phase.HOLDING: {FlightMode.HOLD},
+            Phase.RETURNING: {FlightMode.RTL, FlightMode.LAND},
+            Phase.LANDING: {FlightMode.LAND},
+        }.get(self.phase)
+        return expected is not None and tel.mode not in expected
 
     def _check_battery(self, tel: Telemetry, now: float) -> None:
-        if not self._battery_low(tel) or self.phase not in (*VF_PHASES, Phase.HOLDING):
+        if not self.battery_low(tel) or self.phase not in (*VF_PHASES, Phase.HOLDING):
             return
         if not self.leaving:
-            self.leaving, self._leave_at = True, now + self._settings.leave_announce_s
-            self._event("battery low: leaving the network", battery=tel.battery_remaining)
-        elif self._leave_at is not None and now >= self._leave_at:
-            self._leave_at = None
-            self._start_op(Action.RTL)
+            self.leaving, self.leave_at = True, now + self.settings.leave_announce_s
+            self.event("battery low: leaving the network", battery=tel.battery_remaining)
+        elif self.leave_at is not None and now >= self.leave_at:
+            ops.start(self, ops.rtl)  # retried (after retry_at) until it is RETURNING
 
     def _check_isolation(self, now: float) -> None:
-        s = self._settings
-        if self.phase in VF_PHASES and now - self._heard_at > s.isolation_timeout_s:
+        s = self.settings
+        if self.phase in VF_PHASES and now - self.heard_at > s.isolation_timeout_s:
             if self.config.fleet is None or self.config.fleet.size > 1:
-                self._event("isolated: holding", silent_s=round(now - self._heard_at, 1))
-                self._start_op(Action.HOLD, reason="isolated")
+                self.event("isolated: holding", silent_s=round(now - self.heard_at, 1))
+                ops.start(self, ops.hold, reason="isolated")
         elif self.phase is Phase.HOLDING and self.hold_reason == "isolated":
-            if now - self._heard_at < 1.0:
-                self._event("heard the network again: resuming")
-                self._start_op(Action.RESUME)
-            elif now - (self._held_isolated_at or now) > s.rtl_timeout_s:
-                self._event("still isolated: returning to launch")
-                self._start_op(Action.RTL)
+            if now - self.heard_at < 1.0:
+                self.event("heard the network again: resuming")
+                ops.start(self, ops.resume)
+            elif now - (self.held_isolated_at or now) > s.rtl_timeout_s:
+                self.event("still isolated: returning to launch")
+                ops.start(self, ops.rtl)
 
-    def _battery_low(self, tel: Telemetry) -> bool:
+    def _check_root(self, now: float) -> None:
+        m, s = self.membership, self.settings
+        if self.phase not in VF_PHASES:
+            return
+        heard = self.gossip.neighbours()
+        if not m.root_lost(heard, now, s.root_timeout_s, s.isolation_timeout_s):
+            return
+        lost = m.root_id
+        others = [x for x in heard if x.channel == m.channel and x.id != lost and in_network(x)]
+        if not others:  # alone: isolation handles it; electing itself would split the channel
+            return
+        winner = m.elect(heard, self.cohesion, now)
+        self.event("root lost: election", lost=lost, winner=winner, epoch=m.epoch)
+
+    def battery_low(self, tel: Telemetry) -> bool:
         b = tel.battery_remaining
-        return math.isfinite(b) and b < self._settings.low_battery
+        return math.isfinite(b) and b < self.settings.low_battery
 
-    def _link_lost(self) -> None:
-        self._before_link_loss = self.phase
-        if self._op is not None:
-            self._op.cancel()
+    # --- vehicle link loss -------------------------------------------------------------
+    def _link_lost(self, mono: float) -> None:
+        if self.op is not None:
+            self.op.cancel()
+        self.stopping = False
         self.gossip.set_present(False)
-        self._set_phase(Phase.LINK_LOST)
+        self._lost_at, self._back_at = mono, math.nan
+        self.set_phase(Phase.LINK_LOST)
 
-    def _link_back(self, tel: Telemetry | None) -> None:
-        self.gossip.set_present(True)
-        if tel is not None and tel.landed is LandedState.IN_AIR:
-            if self._before_link_loss in (*VF_PHASES, Phase.HOLDING, Phase.LINK_LOST):
-                self._set_phase(Phase.HOLDING)
-                self.hold_reason = "link restored"
-                self._start_op(Action.RESUME)
-            else:
-                self._set_phase(self._before_link_loss)
-        else:
-            self._set_phase(Phase.ON_GROUND)
+    def _while_link_lost(self, mono: float) -> None:
+        """Heard again for a second (fresh telemetry): rejoin as the vehicle's mode allows.
+        Silent for ``link_release_s``: close the link, so that the setpoint stream stops
+        and the autopilot's own failsafe acts even if it still hears us, and reconnect."""
+        if not self.link.healthy:
+            self._back_at = math.nan
+            if mono - self._lost_at > self.settings.link_release_s:
+                self.event("vehicle silent: releasing the link and reconnecting")
+                ops.start(self, ops.release)
+            return
+        if math.isnan(self._back_at):
+            self._back_at = mono
+        elif mono - self._back_at > 1.0 and self.telemetry() is not None:
+            self.gossip.set_present(True)
+            ops.adopt_vehicle_state(self)
 
     # --- helpers -----------------------------------------------------------------------
-    def _inside_fence(self, point: Vec2) -> bool:
-        b, margin = self._box, self._params.r_circle
+    def reopen_link(self) -> None:
+        if self._reopen is not None:
+            self.link = self._reopen()
+
+    def inside_fence(self, point: Vec2) -> bool:
+        b, margin = self.box, self.params.r_circle
         return (
             b.x_min + margin <= point[0] <= b.x_max - margin
             and b.y_min + margin <= point[1] <= b.y_max - margin
         )
 
-    def _set_phase(self, phase: Phase) -> None:
+    def set_phase(self, phase: Phase) -> None:
         if phase is not self.phase:
-            self._event("phase", old=self.phase.value, new=phase.value)
-            self.phase = phase
+            self.event("phase", old=self.phase.value, new=phase.value)
+            self.phase, self.phase_at = phase, self._mono()
 
-    def _event(self, what: str, **fields: object) -> None:
+    def now(self) -> float:
+        return self._clock()
+
+    def mono(self) -> float:
+        return self._mono()
+
+    def event(self, what: str, once_per: str | None = None, **fields: object) -> None:
+        """A structured log line; with ``once_per``, at most one per LOG_EVERY_S."""
+        if once_per is not None:
+            now = self._mono()
+            if now - self._last_log.get(once_per, -math.inf) < LOG_EVERY_S:
+                return
+            self._last_log[once_per] = now
         _log.info(
-            "node %d: %s%s",
-            self.node_id,
-            what,
+            "node %d: %s%s", self.node_id, what,
             "".join(f" {k}={v}" for k, v in fields.items()),
             extra={"node": self.node_id, "event": what, "fields": fields},
-        )
+        )  # fmt: skip

@@ -59,6 +59,8 @@ class AgentSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     connect_timeout_s: Positive = 30.0  # first heartbeat of the vehicle
     ready_timeout_s: Positive = 120.0  # GPS fix, home, pre-arm checks
     reconnect_s: Positive = 2.0  # pause between attempts to reach a silent vehicle
+    telemetry_timeout_s: Positive = 1.0  # a position older than this is no position
+    link_release_s: Positive = 10.0  # vehicle silent this long: close the link, reconnect
 
     def layer_altitude(self, node_id: int) -> float:
         return self.altitude_m + (node_id % self.layers) * self.layer_step_m

@@ -51,7 +51,7 @@ class _Message(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fiel
     pass
 
 
-class NodeState(_Message, tag="state.1"):
+class NodeState(_Message, tag="state.2"):
     id: NodeId
     channel: NodeId
     role: Role

@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections import Counter, OrderedDict
+from collections import Counter, OrderedDict, deque
 from collections.abc import Awaitable, Callable
 from typing import Annotated, Literal
 
@@ -91,6 +91,8 @@ class GossipNode:
         self._detection_listeners: list[Callable[[Detection], None]] = []
         self._trace_listeners: list[Callable[[ControlTrace], None]] = []
         self._seq = 0
+        self._sent: deque[int] = deque(maxlen=256)  # own recent state seqs (duplicate ids)
+        self.duplicate_id = False  # someone else announces this node's id
         self._last_log: dict[str, float] = {}
         self.counters: Counter[str] = Counter()
 
@@ -140,6 +142,7 @@ class GossipNode:
         return self._seq
 
     def publish_state(self, state: NodeState) -> None:
+        self._sent.append(state.seq)
         self.set_position(*state.pos)
         key = self.keys.state(self.keys.cell_of(*state.pos), state.id)
         self._transport.put(key, self._maybe_seal(encode(state)))
@@ -236,6 +239,11 @@ class GossipNode:
             return
         if not isinstance(msg, NodeState) or Keys.last_int(key) != msg.id:
             self._refuse("mismatched", key)
+            return
+        if msg.id == self.node_id:
+            if msg.seq not in self._sent:  # not an echo of mine: a second node with my id
+                self.duplicate_id = True
+                self._refuse("duplicate id", key)
             return
         old = self._states.get(msg.id)
         if old is not None and (msg.t, msg.seq) <= (old[1].t, old[1].seq):

@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import json
 import logging
+from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -46,6 +47,8 @@ class ZenohTransport:
         self._session, self._loop = session, loop
         self._declared: list[_Declared] = []
         self._closed = False
+        self._pending: deque[tuple[Callable[..., None], tuple[object, ...]]] = deque()
+        self._drain_scheduled = False
 
     @classmethod
     async def open(cls, config: zenoh.Config, timeout_s: float = 10.0) -> ZenohTransport:
@@ -54,14 +57,26 @@ class ZenohTransport:
         return cls(session, loop)
 
     def _later(self, fn: Callable[..., None], *args: object) -> None:
+        """Hand a zenoh-thread callback to the loop. Calls queue up and one wake-up runs
+        them all: at fleet rates (thousands of samples a second) a wake-up per sample
+        would cost more than the samples."""
         if self._closed:
             return
-        with contextlib.suppress(RuntimeError):  # the loop is gone: we are shutting down
-            self._loop.call_soon_threadsafe(self._run, fn, args)
+        self._pending.append((fn, args))
+        if not self._drain_scheduled:
+            self._drain_scheduled = True
+            with contextlib.suppress(RuntimeError):  # the loop is gone: we are shutting down
+                self._loop.call_soon_threadsafe(self._drain)
 
-    def _run(self, fn: Callable[..., None], args: tuple[object, ...]) -> None:
-        if not self._closed:
-            fn(*args)
+    def _drain(self) -> None:
+        self._drain_scheduled = False  # before popping: a call queued from now on re-arms it
+        pending = self._pending
+        while pending and not self._closed:
+            fn, args = pending.popleft()
+            try:
+                fn(*args)
+            except Exception:  # one bad callback must not strand the ones queued behind it
+                _log.exception("zenoh callback %s failed", getattr(fn, "__name__", fn))
 
     def _keep(self, entity: object) -> Handle:
         return _Declared(entity, self._declared)

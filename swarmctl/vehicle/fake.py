@@ -161,6 +161,8 @@ class FakeLink:
         self.position = Enu(e + ve * dt_s, n + vn * dt_s, max(0.0, u + vu * dt_s))
         if self._climb_to is not None and abs(self.position.up_m - self._climb_to) < 1e-6:
             self._climb_to = None
+            if self.position.up_m < 0.1 and self.mode in (FlightMode.LAND, FlightMode.RTL):
+                self.armed = False  # landed: disarms by itself, as autopilots do
         landed = LandedState.IN_AIR if self.position.up_m > 0.1 else LandedState.ON_GROUND
         tel = Telemetry(
             time_s=self._clock(),

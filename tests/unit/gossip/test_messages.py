@@ -59,12 +59,13 @@ def test_binary_and_json_round_trips(msg):
 def test_state_is_compact_and_tagged_with_its_version():
     data = encode(STATE)
     assert len(data) < 130
-    assert to_json(STATE).startswith('["state.1",7,0,"monitor"')
+    assert to_json(STATE).startswith('["state.2",7,0,"monitor"')
 
 
 def test_unknown_versions_kinds_and_bad_values_are_dropped():
     raw = msgspec.msgpack.decode(encode(STATE))
-    assert decode(msgspec.msgpack.encode(["state.2", *raw[1:]])) is None  # newer version
+    assert decode(msgspec.msgpack.encode(["state.3", *raw[1:]])) is None  # newer version
+    assert decode(msgspec.msgpack.encode(["state.1", *raw[1:-1]])) is None  # older version
     assert decode(msgspec.msgpack.encode(["telemetry.1", *raw[1:]])) is None
     assert decode(msgspec.msgpack.encode([*raw[:2], "zero", *raw[3:]])) is None  # bad type
     assert decode(msgspec.msgpack.encode([*raw[:1], -4, *raw[2:]])) is None  # negative id
@@ -92,7 +93,7 @@ msgpack_values = st.recursive(
 
 
 @given(
-    st.sampled_from(["state.1", "beacon.1", "cmd.1", "ack.1", "detect.1", "x"]),
+    st.sampled_from(["state.1", "state.2", "beacon.1", "cmd.1", "ack.1", "detect.1", "x"]),
     st.lists(msgpack_values, max_size=14),
 )
 def test_well_formed_msgpack_with_wrong_contents_never_raises(tag, fields):
