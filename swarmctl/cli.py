@@ -271,20 +271,25 @@ def _fly(config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mod
     """Run agents until SIGINT/SIGTERM; user errors as one line."""
     import asyncio
 
-    from swarmctl.agent.launch import LaunchError, ZenohOptions, launch
+    from swarmctl.agent.launch import AgentsFailed, LaunchError, ZenohOptions, launch
     from swarmctl.logs import setup_logging
 
     config = _load(config_path, overrides)
     if config.fleet is None:
         raise UserError(f"{config_path}: fleet: missing section (origin, key_file, size)")
     if max(ids) >= config.fleet.size:
-        raise UserError(f"--id {max(ids)}: must be below fleet.size ({config.fleet.size})")
+        what = "--id" if len(ids) == 1 else "--first-id + --count - 1:"
+        raise UserError(f"{what} {max(ids)}: must be below fleet.size ({config.fleet.size})")
+    if config.uav.root_id >= config.fleet.size:
+        raise UserError(f"uav.root_id {config.uav.root_id}: must be below fleet.size")
     setup_logging(as_json=log_json)
     zenoh = ZenohOptions(zenoh_file, mode, tuple(connect), tuple(listen))
     try:
         asyncio.run(launch(config, ids, vehicles, zenoh))
     except LaunchError as err:
         raise UserError(str(err)) from None
+    except AgentsFailed as err:
+        raise click.ClickException(str(err)) from None  # exit code 1
 
 
 @cli.command()
@@ -324,6 +329,8 @@ def launch(
         vehicles = [vehicle_template.format(port=base_port + i, id=n) for i, n in enumerate(ids)]
     except (KeyError, IndexError, ValueError) as err:
         raise UserError(f"--vehicle-template {vehicle_template!r}: {err}") from None
+    if count > 1 and len(set(vehicles)) < count:
+        raise UserError(f"--vehicle-template {vehicle_template!r}: gives one vehicle for all")
     if listen and count > 1:
         raise UserError("--listen: agents of one process cannot share a listen endpoint")
     _fly(config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mode, log_json)

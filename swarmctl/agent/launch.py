@@ -35,6 +35,10 @@ class LaunchError(Exception):
     """Something the operator must fix before agents can start (one line)."""
 
 
+class AgentsFailed(RuntimeError):
+    """Every agent of the process ended on its own (not a user error: exit code 1)."""
+
+
 @dataclass(frozen=True)
 class ZenohOptions:
     """How an agent's session reaches the others (see docs/zenoh.md)."""
@@ -139,9 +143,14 @@ async def launch(
     for task in tasks:  # one agent failing must not take the others down
         task.add_done_callback(_report)
     _log.info("%d agents running", len(agents))
+    stopping = asyncio.create_task(stop.wait())
     try:
-        await stop.wait()
+        await asyncio.wait([stopping, asyncio.gather(*tasks, return_exceptions=True)],
+                           return_when=asyncio.FIRST_COMPLETED)  # fmt: skip
+        if not stop.is_set():  # every agent ended by itself: a bug, say so and exit
+            raise AgentsFailed(f"all {len(tasks)} agents stopped; see the log for why")
     finally:
+        stopping.cancel()
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)

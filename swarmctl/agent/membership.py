@@ -18,9 +18,14 @@ import numpy as np
 
 from swarmctl.agent.control import Vec2, in_network
 from swarmctl.core.network import elect_root
-from swarmctl.gossip.messages import NodeState, Role, RootBeacon
+from swarmctl.gossip.messages import Flag, NodeState, Role, RootBeacon
 
 ELECTION_RESOLUTION = 0.1  # C rounded to this before comparing; among equals the lowest id wins
+
+
+def eligible(state: NodeState) -> bool:
+    """Can lead a channel: in the network, not holding, battery not low."""
+    return in_network(state) and not state.flags & (Flag.HOLDING | Flag.LOW_BATTERY)
 
 
 def beacon_rank(beacon: RootBeacon) -> tuple[int, int]:
@@ -122,7 +127,7 @@ class Membership:
         """Pick the channel's new root among the members in the network (me included, the
         lost root excluded); become it if it is me. Returns the winner's id."""
         lost = self.root_id
-        rows = [s for s in heard if s.channel == self.channel and in_network(s) and s.id != lost]
+        rows = [s for s in heard if s.channel == self.channel and s.id != lost and eligible(s)]
         ids = np.array([self.node_id, *(s.id for s in rows)], dtype=np.int64)
         values = np.array([my_cohesion, *(s.cohesion for s in rows)])
         values = np.round(values / ELECTION_RESOLUTION) * ELECTION_RESOLUTION

@@ -79,6 +79,7 @@ class Agent:
         self.heard_at = clock()  # last time it heard a neighbour or its root
         self.held_isolated_at: float | None = None
         self.leave_at: float | None = None
+        self.rtl_tries = 0
         self.retry_at = -math.inf  # monotonic: no failsafe operation before this
         self._lost_at = self._back_at = math.nan
         self.op: asyncio.Task[tuple[bool, str]] | None = None
@@ -309,7 +310,10 @@ class Agent:
             self.leaving, self.leave_at = True, now + self.settings.leave_announce_s
             self.event("battery low: leaving the network", battery=tel.battery_remaining)
         elif self.leave_at is not None and now >= self.leave_at:
-            ops.start(self, ops.rtl)  # retried (after retry_at) until it is RETURNING
+            # retried (after retry_at) until it is RETURNING; land where it is if RTL keeps
+            # being refused (no home, a geofence): an empty battery must not stay up
+            self.rtl_tries += 1
+            ops.start(self, ops.rtl if self.rtl_tries <= 3 else ops.land)
 
     def _check_isolation(self, now: float) -> None:
         s = self.settings

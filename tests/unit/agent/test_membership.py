@@ -201,7 +201,7 @@ def test_near_ties_go_to_the_lowest_id():
     assert m.elect(heard, my_cohesion=30.0, now=10.0) == 8
 
 
-def test_elect_excludes_the_lost_root_other_channels_and_leaving_nodes():
+def test_elect_excludes_the_lost_root_other_channels_and_nodes_that_cannot_lead():
     m = member_of_lost_root(3)
     heard = [
         state(0, cohesion=40.0, role=Role.ROOT),  # the lost root
@@ -209,10 +209,11 @@ def test_elect_excludes_the_lost_root_other_channels_and_leaving_nodes():
         state(2, cohesion=38.0, flags=Flag.LEAVING),
         state(4, cohesion=38.0, flags=Flag.VEHICLE_LINK_LOST),
         state(6, cohesion=37.0, flags=Flag.ON_GROUND),
-        state(7, cohesion=31.0, flags=Flag.HOLDING | Flag.LOW_BATTERY),  # still in
+        state(7, cohesion=31.0, flags=Flag.HOLDING),  # holding: cannot lead
+        state(8, cohesion=31.0, flags=Flag.LOW_BATTERY),  # about to leave: cannot lead
         state(9, cohesion=30.0),
     ]
-    assert m.elect(heard, my_cohesion=25.0, now=10.0) == 7
+    assert m.elect(heard, my_cohesion=25.0, now=10.0) == 9
 
 
 def test_winning_the_election_makes_me_root_with_a_higher_epoch():
@@ -256,7 +257,7 @@ def test_members_with_the_same_view_elect_the_same_node(rows, data):
     view = [state(i, channel=ch, cohesion=c, flags=f) for i, c, f, ch in rows]
     view.append(state(0, cohesion=40.0, role=Role.ROOT, flags=Flag.LEAVING))  # the lost root
     members = [s for s in view if s.channel == 0 and s.id != 0 and not s.flags & Flag.LEAVING]
-    members = [s for s in members if not s.flags & Flag.ON_GROUND]
+    members = [s for s in members if not s.flags & (Flag.ON_GROUND | Flag.HOLDING)]
     assume(len(members) >= 2)
     a, b = data.draw(st.lists(st.sampled_from(members), min_size=2, max_size=2, unique=True))
     winners = set()
