@@ -317,9 +317,18 @@ def agent(node_id, vehicle, config_path, overrides, zenoh_file, connect, listen,
 @set_option
 @_with(zenoh_options)
 def launch(
-    count, vehicle_template, base_port, first_id, config_path, overrides,
-    zenoh_file, connect, listen, mode, log_json,
-):  # fmt: skip
+    count,
+    vehicle_template,
+    base_port,
+    first_id,
+    config_path,
+    overrides,
+    zenoh_file,
+    connect,
+    listen,
+    mode,
+    log_json,
+):
     """Run COUNT agents in one process (mock and SITL fleets), each on its own vehicle link
     and Zenoh session."""
     if base_port + count - 1 > 65535:
@@ -334,6 +343,126 @@ def launch(
     if listen and count > 1:
         raise UserError("--listen: agents of one process cannot share a listen endpoint")
     _fly(config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mode, log_json)
+
+
+@cli.command()
+@click.option("--drones", type=click.IntRange(2, 100), default=20, show_default=True)
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0),
+    default=20.0,
+    show_default=True,
+    help="Seconds each formation is held before the next phase.",
+)
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("demo-out"))
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object at the end.")
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("configs/live.yaml"),
+    show_default=True,
+)
+@set_option
+def demo(drones, duration, out, seed, as_json, config_path, overrides) -> None:
+    """Fly the whole system on this machine: router, mock fleet, agents, ground station
+    and recorder; take off, form, relocate, split, merge, return; then the flight's EDR."""
+    import asyncio
+    import logging
+
+    from swarmctl.gcs.demo import run_demo
+    from swarmctl.logs import setup_logging
+
+    config = _load(config_path, overrides)
+    if config.fleet is None:
+        raise UserError(f"{config_path}: fleet: missing section (origin, key_file, size)")
+    _prepare_output(out / "flight.jsonl", "--out")
+    setup_logging(level=logging.WARNING)
+
+    def say(line: str) -> None:
+        click.echo(line, err=as_json)
+
+    try:
+        result = asyncio.run(run_demo(config, drones, duration, out, seed, say))
+    except KeyboardInterrupt:
+        click.echo("interrupted: everything stopped", err=True)
+        sys.exit(130)
+    if as_json:
+        click.echo(json.dumps(result.to_dict()))
+    else:
+        for name, path in result.files.items():
+            click.echo(f"{name}: {path}")
+    if not result.ok:
+        failed = [p.name for p in result.phases if not p.ok]
+        raise click.ClickException(f"demo phases failed: {', '.join(failed)}")
+
+
+@cli.command()
+@click.argument("recording", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option(
+    "--events", "events_file", type=click.Path(exists=True, dir_okay=False, path_type=Path)
+)
+@click.option("--events-model", type=click.Choice(EVENT_MODELS), default=None)
+@click.option("--seed", type=click.IntRange(min=0), default=None)
+@click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("configs/live.yaml"),
+    show_default=True,
+    help="Events section for --events-model.",
+)
+def analyze(recording, events_file, events_model, seed, plot, as_json, config_path) -> None:
+    """EDR of a recorded flight (the simulator's detection code), and delivered EDR
+    (detections by drones connected to their root at that moment)."""
+    from swarmctl.gcs import analyze as flight
+    from swarmctl.gcs.recording import read_recording
+
+    if (events_file is None) == (events_model is None):
+        raise UserError("give exactly one of --events FILE and --events-model MODEL --seed S")
+    if events_model is not None and seed is None:
+        raise UserError("--events-model needs --seed S")
+    try:
+        rec = read_recording(recording)
+        if events_file is not None:
+            events, t0 = flight.load_events(events_file)
+        else:
+            t0 = rec.header.started
+            start, duration = flight.flight_window(rec, t0)
+            events = flight.events_for(
+                _load(config_path, ()), EventModel(events_model), seed, start, max(duration, 1.0)
+            )
+        result = flight.analyze(rec, events, t0=t0)
+    except ValueError as err:
+        raise UserError(str(err)) from None
+    if plot is not None:
+        flight.plot_flight(result, _prepare_output(plot, "--plot"))
+    if as_json:
+        click.echo(
+            json.dumps(
+                {
+                    "edr": result.edr,
+                    "delivered_edr": result.delivered_edr,
+                    "drones": len(result.drones),
+                    "duration_s": result.duration,
+                    "counts": result.counts,
+                    "plot": str(plot) if plot else None,
+                }
+            )
+        )
+    else:
+        click.echo(
+            f"EDR {result.edr:.4f}, delivered EDR {result.delivered_edr:.4f} "
+            f"({len(result.drones)} drones, {result.duration:.0f} s)"
+        )
+
+
+from swarmctl.gcs.cli import gcs  # noqa: E402 - registered last, imports the fleet stack
+
+cli.add_command(gcs)
 
 
 def main() -> None:

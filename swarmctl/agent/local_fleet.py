@@ -53,6 +53,7 @@ class LocalFleet:
     count: int
     personality: Personality = Personality.PX4
     spacing_m: float = 20.0
+    vehicle_params: dict[str, float] = field(default_factory=dict)  # set on every vehicle
     agents: list[Agent] = field(default_factory=list)
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
     mock: FleetThread | None = None
@@ -89,6 +90,9 @@ class LocalFleet:
         )
         self.mock = FleetThread(MockServer(mock_config, base_port=0))
         self.mock.start()
+        for i in range(self.count):
+            for name, value in self.vehicle_params.items():
+                self.mock.call(self.mock.server.faults.set_param, i, name, value)
         vehicles = [f"udpout:127.0.0.1:{port}" for port in self.mock.ports]
         self.agents = await start_agents(self.config, range(self.count), vehicles, self.zenoh)
         self.tasks = [

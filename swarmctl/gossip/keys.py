@@ -80,6 +80,11 @@ class Keys:
     def all_traces(self) -> str:
         return f"{self.base}/trace/*"
 
+    @property
+    def gcs_log(self) -> str:
+        """Copies of the commands ground stations send and the Acks they get (recorders)."""
+        return f"{self.base}/gcs/log"
+
     @staticmethod
     def last_int(key: str) -> int | None:
         """The node id or channel at the end of a key, if it is one."""

@@ -90,6 +90,9 @@ class GossipNode:
         self._tasks: set[asyncio.Task[None]] = set()
         self._detection_listeners: list[Callable[[Detection], None]] = []
         self._trace_listeners: list[Callable[[ControlTrace], None]] = []
+        self._log_listeners: list[Callable[[Command | Ack], None]] = []
+        self._state_listeners: list[Callable[[NodeState], None]] = []
+        self._beacon_listeners: list[Callable[[RootBeacon], None]] = []
         self._seq = 0
         self._sent: deque[int] = deque(maxlen=256)  # own recent state seqs (duplicate ids)
         self.duplicate_id = False  # someone else announces this node's id
@@ -202,6 +205,23 @@ class GossipNode:
     def on_detection(self, listener: Callable[[Detection], None]) -> None:
         self._detection_listeners.append(listener)
 
+    def publish_log(self, msg: Command | Ack) -> None:
+        """A copy of a command this ground station sent, or of the Ack it got, for recorders."""
+        self._transport.put(self.keys.gcs_log, self._maybe_seal(encode(msg)))
+
+    def on_log(self, listener: Callable[[Command | Ack], None]) -> None:
+        """Hear the ground stations' command logs (subscribed on first use)."""
+        if not self._log_listeners:
+            self._handles.append(self._transport.subscribe(self.keys.gcs_log, self._on_log))
+        self._log_listeners.append(listener)
+
+    def on_state(self, listener: Callable[[NodeState], None]) -> None:
+        """Every accepted state as it arrives (recorders; the table keeps only the newest)."""
+        self._state_listeners.append(listener)
+
+    def on_beacon(self, listener: Callable[[RootBeacon], None]) -> None:
+        self._beacon_listeners.append(listener)
+
     def on_trace(self, listener: Callable[[ControlTrace], None]) -> None:
         """Hear the drones' control traces (subscribed on first use: drones do not need
         each other's, only ground stations and recorders do)."""
@@ -251,6 +271,8 @@ class GossipNode:
             return
         self._states[msg.id] = (self._clock(), msg)
         self.counters["states"] += 1
+        for listener in self._state_listeners:
+            listener(msg)
 
     def _on_beacon(self, key: str, payload: bytes) -> None:
         msg = self._receive(key, payload, self._settings.sign_states)
@@ -267,6 +289,8 @@ class GossipNode:
             self.counters["old beacon"] += 1
             return
         self._beacons[msg.channel] = (now, msg)
+        for listener in self._beacon_listeners:
+            listener(msg)
 
     def _on_detection(self, key: str, payload: bytes) -> None:
         self._dispatch(key, payload, Detection, self._detection_listeners)
@@ -274,7 +298,10 @@ class GossipNode:
     def _on_trace(self, key: str, payload: bytes) -> None:
         self._dispatch(key, payload, ControlTrace, self._trace_listeners)
 
-    def _dispatch(self, key: str, payload: bytes, kind: type, listeners: list) -> None:
+    def _on_log(self, key: str, payload: bytes) -> None:
+        self._dispatch(key, payload, (Command, Ack), self._log_listeners)
+
+    def _dispatch(self, key: str, payload: bytes, kind: type | tuple, listeners: list) -> None:
         msg = self._receive(key, payload, self._settings.sign_states)
         if isinstance(msg, kind):
             for listener in listeners:

@@ -13,11 +13,9 @@ are the simulator test's (median spacing within 10% of rho, no centres closer th
 
 from __future__ import annotations
 
-import asyncio
 import math
-import threading
 import time
-from collections.abc import Awaitable, Callable, Iterator
+from collections.abc import Iterator
 from typing import TypeVar
 
 import numpy as np
@@ -28,7 +26,8 @@ from swarmctl.agent.local_fleet import LocalFleet
 from swarmctl.agent.runtime import Phase
 from swarmctl.config import load_config
 from swarmctl.core.network import component_labels, neighbour_csr
-from swarmctl.gossip.messages import Action, Command, Flag
+from swarmctl.gossip.messages import Action, Flag
+from tests.live import Flight, LoopThread
 
 pytestmark = pytest.mark.timeout(240)
 T = TypeVar("T")
@@ -38,53 +37,6 @@ CONFIG = load_config("configs/live.yaml").with_overrides(
 )
 RHO, R_COMM, R_CIRCLE = CONFIG.vf.rho_m, CONFIG.uav.comm_range_m, CONFIG.vf.circle_radius_m
 S_MAX = CONFIG.uav.speed_m_s
-
-
-class LoopThread:
-    """An event loop in its own thread, so that one fleet outlives single tests."""
-
-    def __init__(self) -> None:
-        self.loop = asyncio.new_event_loop()
-        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
-        self._thread.start()
-
-    def run(self, coro: Awaitable[T], timeout: float = 180.0) -> T:
-        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(timeout)
-
-    def stop(self) -> None:
-        self.loop.call_soon_threadsafe(self.loop.stop)
-        self._thread.join(10)
-
-
-class Flight:
-    def __init__(self, loop: LoopThread, fleet: LocalFleet) -> None:
-        self.loop, self.fleet = loop, fleet
-        self.formed_at = math.nan
-        self.snapshots: dict[str, np.ndarray] = {}
-
-    def live(self) -> list:
-        """Agents whose task still runs."""
-        return [a for a, t in zip(self.fleet.agents, self.fleet.tasks, strict=True) if not t.done()]
-
-    def wait(self, what: Callable[[], bool], timeout_s: float, step_s: float = 0.25) -> float:
-        """Seconds until ``what()`` held (AssertionError on the deadline)."""
-        start = time.monotonic()
-
-        async def poll() -> float:
-            while not what():
-                if time.monotonic() - start > timeout_s:
-                    raise AssertionError(f"not within {timeout_s:g} s")
-                await asyncio.sleep(step_s)
-            return time.monotonic() - start
-
-        return self.loop.run(poll(), timeout_s + 10)
-
-    def sleep(self, seconds: float) -> None:
-        self.loop.run(asyncio.sleep(seconds), seconds + 10)
-
-    def command(self, target: int, action: Action, **kw) -> object:
-        cmd = Command(f"t-{target}-{action}-{time.time_ns()}", target, action, time.time(), **kw)
-        return self.loop.run(self.fleet.observer.command(cmd, 3.0))
 
 
 def centres(agents) -> np.ndarray:

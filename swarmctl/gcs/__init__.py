@@ -1,0 +1,1 @@
+"""The ground station: observe and command the swarm, record and analyse flights."""

@@ -1,0 +1,228 @@
+"""``swarmctl gcs ...``: watch and command the swarm over Zenoh (signed commands).
+
+Exit codes: 0 done; 1 the swarm refused or did not answer (one line naming the drones);
+2 a bad option or config.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, TypeVar
+
+import click
+
+from swarmctl.config import Config, ConfigError, load_config, parse_overrides
+from swarmctl.gossip.messages import Action
+
+if TYPE_CHECKING:
+    from swarmctl.gcs.recording import Recorder
+
+T = TypeVar("T")
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+class UserError(click.ClickException):
+    exit_code = 2
+
+
+def _point(text: str, option: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"{option} {text!r}: expected two numbers A,B") from None
+    if not all(map(lambda v: v == v and abs(v) != float("inf"), (a, b))):
+        raise UserError(f"{option} {text!r}: must be finite")
+    return a, b
+
+
+class Context:
+    def __init__(self, config: Config, zenoh_file: str | None, connect: tuple[str, ...], mode: str):
+        self.config, self.zenoh_file, self.connect, self.mode = config, zenoh_file, connect, mode
+
+    def run(self, job: Callable[..., Awaitable[T]]) -> T:
+        """Open a ground station, let it hear the swarm, run ``job(station)``, close."""
+        from swarmctl.agent.launch import LaunchError, ZenohOptions, fleet_key
+        from swarmctl.gcs.station import CommandFailed, GroundStation
+        from swarmctl.gossip.node import GossipNode
+
+        async def main() -> T:
+            key = fleet_key(self.config)
+            connect = self.connect or (() if self.zenoh_file else (DEFAULT_ROUTER,))
+            zenoh = ZenohOptions(self.zenoh_file, self.mode, connect)
+            node = GossipNode(await zenoh.open(), self.config.gossip, key, None)
+            await node.start()
+            try:
+                station = GroundStation(node, self.config)
+                await station.settle()
+                return await job(station)
+            finally:
+                await asyncio.wait_for(node.close(), 10)
+
+        try:
+            return asyncio.run(main())
+        except LaunchError as err:
+            raise UserError(str(err)) from None
+        except CommandFailed as err:
+            raise click.ClickException(str(err)) from None
+
+
+@click.group()
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("configs/live.yaml"),
+    show_default=True,
+)
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE")
+@click.option("--zenoh", "zenoh_file", type=click.Path(exists=True, dir_okay=False))
+@click.option(
+    "--connect",
+    multiple=True,
+    metavar="ENDPOINT",
+    help=f"Zenoh endpoint (default without --zenoh: {DEFAULT_ROUTER}).",
+)
+@click.option("--mode", type=click.Choice(["peer", "client"]), default="client", show_default=True)
+@click.pass_context
+def gcs(ctx, config_path, overrides, zenoh_file, connect, mode) -> None:
+    """Watch and command the swarm (signed commands over Zenoh)."""
+    try:
+        config = load_config(config_path, parse_overrides(overrides))
+    except ConfigError as err:
+        raise UserError(str(err)) from None
+    if config.fleet is None:
+        raise UserError(f"{config_path}: fleet: missing section (origin, key_file, size)")
+    ctx.obj = Context(config, zenoh_file, tuple(connect), mode)
+
+
+@gcs.command()
+@click.option("--watch", is_flag=True, help="Refresh every --interval seconds until Ctrl-C.")
+@click.option("--interval", type=click.FloatRange(min=0.2), default=1.0, show_default=True)
+@click.option("--json", "as_json", is_flag=True)
+@click.pass_obj
+def status(ctx: Context, watch: bool, interval: float, as_json: bool) -> None:
+    """Networks (root, members, centroid, extent, connected) and drones."""
+    from swarmctl.gcs.observe import format_view
+
+    async def job(station):
+        while True:
+            view = station.view()
+            text = json.dumps(view.to_dict()) if as_json else format_view(view)
+            click.echo(("\x1b[2J\x1b[H" if watch and not as_json else "") + text)
+            if not watch:
+                return
+            await asyncio.sleep(interval)
+
+    with contextlib.suppress(KeyboardInterrupt):
+        ctx.run(job)
+
+
+def _report(outcome) -> None:
+    for node, ack in sorted(outcome.acks.items()):
+        click.echo(f"drone {node}: {'ok' if ack.ok else 'REFUSED'} {ack.reason}")
+    if not outcome.ok:
+        raise click.ClickException(
+            f"{outcome.what}: drones {outcome.failed()} refused or did not answer"
+        )
+    if outcome.detail:
+        click.echo(outcome.detail)
+
+
+@gcs.command()
+@click.option("--channel", type=click.IntRange(min=0), required=True)
+@click.option("--to", "to_xy", metavar="X,Y", help="Target in the swarm frame (m).")
+@click.option("--to-latlon", metavar="LAT,LON", help="Target as latitude,longitude (deg).")
+@click.pass_obj
+def relocate(ctx: Context, channel: int, to_xy: str | None, to_latlon: str | None) -> None:
+    """Move a network: its root's centre goes to the target, members follow."""
+    from swarmctl.geo import geodetic_to_enu
+
+    if (to_xy is None) == (to_latlon is None):
+        raise UserError("give exactly one of --to X,Y and --to-latlon LAT,LON")
+    if to_xy is not None:
+        point = _point(to_xy, "--to")
+    else:
+        lat, lon = _point(to_latlon, "--to-latlon")
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            raise UserError(f"--to-latlon {to_latlon}: not a latitude,longitude")
+        origin = ctx.config.fleet.geo_origin
+        e, n, _ = geodetic_to_enu(lat, lon, origin.alt_m, origin)
+        point = (e, n)
+    _report(ctx.run(lambda s: s.relocate(channel, point)))
+
+
+@gcs.command()
+@click.option("--channel", type=click.IntRange(min=0), required=True)
+@click.option("--area", metavar="X,Y", required=True, help="The new site (swarm frame, m).")
+@click.option("--count", type=click.IntRange(min=1), required=True)
+@click.pass_obj
+def split(ctx: Context, channel: int, area: str, count: int) -> None:
+    """Split COUNT drones off a network toward a new site (Algorithm 1, all-or-nothing)."""
+    point = _point(area, "--area")
+    _report(ctx.run(lambda s: s.split(channel, point, count)))
+
+
+@gcs.command()
+@click.option("--from", "src", type=click.IntRange(min=0), required=True)
+@click.option("--into", "dst", type=click.IntRange(min=0), required=True)
+@click.pass_obj
+def merge(ctx: Context, src: int, dst: int) -> None:
+    """Merge a network into another: its drones re-form around the other's root."""
+    _report(ctx.run(lambda s: s.merge(src, dst)))
+
+
+def _flight_command(action: Action) -> click.Command:
+    @click.option("--channel", type=click.IntRange(min=0), default=None)
+    @click.option("--all", "everyone", is_flag=True)
+    @click.pass_obj
+    def command(ctx: Context, channel: int | None, everyone: bool) -> None:
+        if (channel is None) == (not everyone):
+            raise UserError("give exactly one of --channel K and --all")
+        _report(ctx.run(lambda s: s.broadcast(action, channel)))
+
+    command.__doc__ = f"{action.value.upper()} every drone of a channel (or all)."
+    return gcs.command(name=action.value)(command)
+
+
+for _action in (Action.TAKEOFF, Action.HOLD, Action.RESUME, Action.LAND, Action.RTL):
+    _flight_command(_action)
+
+
+@gcs.command()
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True)
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0.1),
+    default=None,
+    help="Stop after this many seconds (default: until Ctrl-C).",
+)
+@click.pass_obj
+def record(ctx: Context, out: Path, duration: float | None) -> None:
+    """Write every state, beacon, trace, detection, command and Ack to FILE (JSON lines)."""
+
+    async def job(station):
+        recorder = open_recorder(out, ctx.config)
+        recorder.attach(station.node)
+        click.echo(f"recording to {out}", err=True)
+        try:
+            await (asyncio.sleep(duration) if duration else asyncio.Event().wait())
+        finally:
+            recorder.close()
+
+    with contextlib.suppress(KeyboardInterrupt):
+        ctx.run(job)
+
+
+def open_recorder(path: Path, config: Config, config_path: Path | None = None) -> Recorder:
+    import time
+
+    from swarmctl.gcs.recording import Recorder, header_for
+
+    try:
+        return Recorder.open_with(path, header_for(config, config_path, time.time()))
+    except (OSError, ValueError) as err:
+        raise UserError(f"--out {path}: {err}") from None

@@ -1,0 +1,247 @@
+"""``swarmctl demo``: the whole system from one command, on this machine.
+
+A Zenoh router, a sitl_mock PX4 fleet, one agent per vehicle, a recorder and a ground
+station flying a scripted mission: take off, form, relocate, split toward a second site,
+merge back, return and land. Every phase is judged from what the ground station observes
+(the drones' own states), then the flight's EDR is computed from the recording with the
+simulator's detection code, against events generated for the flight.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from swarmctl.agent.local_fleet import LocalFleet
+from swarmctl.config import Config
+from swarmctl.core.events import EventModel
+from swarmctl.gcs import analyze as flight
+from swarmctl.gcs.observe import SwarmView
+from swarmctl.gcs.recording import Recorder, header_for, read_recording
+from swarmctl.gcs.station import CommandFailed, GroundStation
+from swarmctl.gossip.messages import Action
+
+POLL_S = 0.5
+
+
+@dataclass
+class PhaseResult:
+    name: str
+    ok: bool
+    detail: str
+    seconds: float = 0.0
+
+
+@dataclass
+class DemoResult:
+    phases: list[PhaseResult] = field(default_factory=list)
+    edr: float = math.nan
+    delivered_edr: float = math.nan
+    drones: int = 0
+    out: str = ""
+    files: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.phases) and all(p.ok for p in self.phases)
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "phases": [{"name": p.name, "ok": p.ok, "detail": p.detail} for p in self.phases],
+            "edr": self.edr,
+            "delivered_edr": self.delivered_edr,
+            "drones": self.drones,
+            "out": self.out,
+            "files": self.files,
+            "seconds": {p.name: round(p.seconds, 1) for p in self.phases},
+        }
+
+
+class Mission:
+    def __init__(self, station: GroundStation, config: Config, say: Callable[[str], None]):
+        self.station, self.config, self.say = station, config, say
+        self.result = DemoResult()
+
+    async def until(self, what: Callable[[SwarmView], bool], timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if what(self.station.view()):
+                return True
+            await asyncio.sleep(POLL_S)
+        return what(self.station.view())
+
+    async def phase(self, name: str, run: Callable[[], object]) -> bool:
+        start = time.monotonic()
+        try:
+            ok, detail = await run()
+        except CommandFailed as err:
+            ok, detail = False, str(err)
+        result = PhaseResult(name, ok, detail, time.monotonic() - start)
+        self.result.phases.append(result)
+        self.say(f"{name:<10} {'ok  ' if ok else 'FAIL'} {detail} ({result.seconds:.0f} s)")
+        return ok
+
+
+def formed(view: SwarmView, channel: int, rho: float, count: int | None = None) -> bool:
+    net = view.network(channel)
+    if net is None or not net.connected or (count is not None and len(net.members) != count):
+        return False
+    pos = np.array([(d.x, d.y) for d in view.drones if d.id in net.members])
+    if len(pos) < 2:
+        return True
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    return abs(float(np.median(d.min(axis=1))) - rho) <= 0.2 * rho
+
+
+async def fly(mission: Mission, drones: int, dwell_s: float) -> None:
+    """The scripted mission; stops at the first phase that fails (then everyone lands)."""
+    st, cfg = mission.station, mission.config
+    rho, box = cfg.vf.rho_m, cfg.field_box()
+    flying = {"monitoring", "joining"}
+
+    async def takeoff():
+        heard = await mission.until(lambda v: len(v.drones) == drones, 60)
+        if not heard:
+            return False, f"only {len(st.view().drones)} of {drones} drones heard"
+        out = await st.broadcast(Action.TAKEOFF, None)
+        ok = out.ok and await mission.until(
+            lambda v: sum(d.phase in flying for d in v.drones) == drones, 90
+        )
+        return ok, f"{sum(d.phase in flying for d in st.view().drones)}/{drones} flying"
+
+    async def form():
+        ok = await mission.until(lambda v: formed(v, 0, rho, drones), 90)
+        await asyncio.sleep(dwell_s)
+        ok = ok and formed(st.view(), 0, rho)
+        net = st.view().network(0)
+        return ok, f"channel 0: {len(net.members) if net else 0} drones, lattice at rho {rho:g} m"
+
+    async def relocate():
+        view = st.view()
+        net = view.network(0)
+        root = next(d for d in view.drones if d.id == net.root)
+        target = (root.cx - 40.0, root.cy)
+        out = await st.relocate(0, target)
+
+        def arrived(v: SwarmView) -> bool:
+            n = v.network(0)
+            r = next((d for d in v.drones if n is not None and d.id == n.root), None)
+            return r is not None and math.dist((r.cx, r.cy), target) < 1.0 and n.connected
+
+        ok = out.ok and await mission.until(arrived, 120)
+        await asyncio.sleep(dwell_s)
+        moved = st.view().network(0)
+        shift = moved.centroid[0] - net.centroid[0] if moved else math.nan
+        ok = ok and moved is not None and moved.connected
+        return ok, f"root {net.root} centre 40 m west; network centroid moved {shift:+.0f} m east"
+
+    site: dict[str, object] = {}
+
+    async def split():
+        net = st.view().network(0)
+        area = (min(net.centroid[0] + 170.0, box.x_max - 60.0), net.centroid[1])
+        count = max(1, drones // 3)
+        out = await st.split(0, area, count)
+        new = next(iter(out.acks))  # the new root answers first; its id is the channel
+        site.update(channel=new, area=area, count=count)
+        ok = await mission.until(
+            lambda v: (
+                (n := v.network(new)) is not None
+                and len(n.members) == count
+                and math.dist(n.centroid, area) < 25.0
+                and n.connected
+                and (m := v.network(0)) is not None
+                and m.connected
+            ),
+            150,
+        )
+        await asyncio.sleep(dwell_s)
+        return ok, f"channel {new}: {count} drones at ({area[0]:.0f}, {area[1]:.0f})"
+
+    async def merge():
+        new = int(site["channel"])
+        out = await st.merge(new, 0)
+        ok = out.ok and await mission.until(
+            lambda v: v.network(new) is None and formed(v, 0, rho, drones), 150
+        )
+        await asyncio.sleep(dwell_s)
+        return ok, f"channel {new} merged into 0: one network of {drones}"
+
+    async def land():
+        out = await st.broadcast(Action.RTL, None)
+        ok = out.ok and await mission.until(
+            lambda v: all(d.phase == "on_ground" for d in v.drones) and len(v.drones) == drones,
+            150,
+        )
+        return ok, f"{sum(d.phase == 'on_ground' for d in st.view().drones)}/{drones} landed"
+
+    for name, step in [
+        ("takeoff", takeoff),
+        ("form", form),
+        ("relocate", relocate),
+        ("split", split),
+        ("merge", merge),
+    ]:
+        if not await mission.phase(name, step):
+            break
+    await mission.phase("rtl+land", land)
+
+
+async def run_demo(
+    config: Config,
+    drones: int,
+    dwell_s: float,
+    out: Path,
+    seed: int,
+    say: Callable[[str], None],
+) -> DemoResult:
+    out.mkdir(parents=True, exist_ok=True)
+    recording = out / "flight.jsonl"
+    if recording.exists():
+        recording.unlink()  # a demo writes its own folder afresh
+    # low layers and a low RTL altitude keep the demo short; a real fleet sets its own
+    config = config.with_overrides({"agent.altitude_m": 10.0, "agent.layer_step_m": 2.0})
+    rtl_alt = config.agent.layer_altitude(config.agent.layers - 1) + 5.0
+    params = {"RTL_RETURN_ALT": rtl_alt}
+    async with LocalFleet(config, drones, vehicle_params=params) as fleet:
+        say(f"{drones} mock PX4 vehicles, {drones} agents and a Zenoh router on 127.0.0.1")
+        station = GroundStation(fleet.observer, fleet.config)
+        recorder = Recorder.open_with(recording, header_for(fleet.config, None, time.time()))
+        recorder.attach(fleet.observer)
+        mission = Mission(station, fleet.config, say)
+        try:
+            await fly(mission, drones, dwell_s)
+        finally:
+            recorder.close()
+    result = mission.result
+    result.drones, result.out = drones, str(out)
+    result.files = evaluate(config, recording, out, seed, result)
+    say(f"EDR {result.edr:.3f} (delivered {result.delivered_edr:.3f}), static events, seed {seed}")
+    return result
+
+
+def evaluate(
+    config: Config, recording: Path, out: Path, seed: int, result: DemoResult
+) -> dict[str, str]:
+    """EDR of the recorded flight against static events generated for it (saved, so that
+    ``swarmctl analyze`` reproduces it)."""
+    rec = read_recording(recording)
+    t0 = rec.header.started
+    start, duration = flight.flight_window(rec, t0)
+    events = flight.events_for(config, EventModel.STATIC, seed, start, max(duration, 1.0))
+    events_path = out / "events.json"
+    flight.save_events(events_path, events, t0)
+    analysis = flight.analyze(rec, events, t0=t0)
+    result.edr, result.delivered_edr = analysis.edr, analysis.delivered_edr
+    plot = flight.plot_flight(analysis, out / "flight.png")
+    return {"recording": str(recording), "events": str(events_path), "plot": str(plot)}
+
+
+__all__ = ["DemoResult", "PhaseResult", "asdict", "run_demo"]

@@ -1,0 +1,272 @@
+"""Flight recordings: append-only JSON lines a ground station writes as it hears the fleet.
+
+A recording must survive the recorder being killed mid-flight, so it is one JSON object
+per line, each line written whole and flushed at once (fsync at most once per second, so
+a fast fleet does not wait on the disk). Reading skips lines it cannot parse, such as the
+torn last line of a crash, and counts them instead of failing.
+
+Format (``version`` 1)::
+
+    {"kind": "header", "version": 1, "fleet": "live", "started": 1717000000.0,
+     "config": "configs/live.yaml", "field": [0, 0, 600, 600],
+     "sensing_range_m": 30.0, "comm_range_m": 60.0, "dt_s": 1.0}
+    {"t": 1717000000.21, "msg": ["state.2", 3, 0, "monitor", ...]}
+
+``t`` is the recorder's wall clock when the message arrived (one clock for every drone);
+``msg`` is exactly ``messages.to_json(msg)``. JSON has no NaN, so msgspec writes a NaN
+float (an unknown battery) as ``null``; the reader turns such nulls back into NaN.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Annotated, Literal, get_args
+
+import msgspec
+
+from swarmctl.config import Config
+from swarmctl.gossip import messages
+from swarmctl.gossip.messages import Message
+from swarmctl.gossip.node import GossipNode
+
+VERSION = 1
+FSYNC_EVERY_S = 1.0
+Positive = Annotated[float, msgspec.Meta(gt=0)]
+_monotonic = time.monotonic  # the fsync pacing clock (tests replace it)
+
+
+class Header(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The first line: what the analyser needs to score the flight without its config."""
+
+    kind: Literal["header"] = "header"
+    version: int = VERSION
+    fleet: str
+    started: float  # recorder wall time (s) when the recording was opened
+    config: str | None = None  # path of the config file the ground station ran with
+    field: tuple[float, float, float, float]  # x_min, y_min, x_max, y_max (m, swarm ENU)
+    sensing_range_m: Positive
+    comm_range_m: Positive
+    dt_s: Positive  # dT_m: the analyser's grid step
+
+
+class _Line(msgspec.Struct):
+    t: float
+    msg: msgspec.Raw
+
+
+_line_decoder = msgspec.json.Decoder(_Line)
+# per tag: array positions of plain float fields (position 0 is the tag itself)
+_FLOAT_AT = {
+    cls.__struct_config__.tag: [
+        i for i, f in enumerate(msgspec.structs.fields(cls), start=1) if f.type is float
+    ]
+    for cls in get_args(Message)
+}
+
+
+def kind_of(msg: Message) -> str:
+    """Short kind of a message ("state", "beacon", "cmd", "ack", "detect", "trace")."""
+    return str(type(msg).__struct_config__.tag).split(".")[0]
+
+
+def header_for(config: Config, config_path: str | Path | None, started: float) -> Header:
+    """The header of a recording made by a ground station running ``config``."""
+    box = config.field_box()
+    return Header(
+        fleet=config.gossip.fleet,
+        started=started,
+        config=str(config_path) if config_path is not None else None,
+        field=(box.x_min, box.y_min, box.x_max, box.y_max),
+        sensing_range_m=config.uav.sensing_range_m,
+        comm_range_m=config.uav.comm_range_m,
+        dt_s=config.sim.dt_s,
+    )
+
+
+class Recorder:
+    """Writes a recording; ``counts`` says how many messages of each kind it wrote."""
+
+    def __init__(self, path: Path, file: IO[str], header: Header, clock: Callable[[], float]):
+        self.path, self.header = path, header
+        self._file, self._clock = file, clock
+        self._lock = threading.Lock()  # listeners may be called from any thread
+        self._last_sync = -math.inf
+        self.counts: Counter[str] = Counter()
+        self._write_line(msgspec.json.encode(header).decode())
+        self._sync(force=True)
+
+    @classmethod
+    def open(
+        cls,
+        path: str | Path,
+        *,
+        fleet: str,
+        field: tuple[float, float, float, float],
+        sensing_range_m: float,
+        comm_range_m: float,
+        dt_s: float,
+        config: str | Path | None = None,
+        started: float | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> Recorder:
+        """Start a new recording at ``path``; an existing non-empty file is never touched."""
+        header = Header(
+            fleet=fleet,
+            started=clock() if started is None else started,
+            config=str(config) if config is not None else None,
+            field=tuple(float(v) for v in field),  # type: ignore[arg-type]
+            sensing_range_m=float(sensing_range_m),
+            comm_range_m=float(comm_range_m),
+            dt_s=float(dt_s),
+        )
+        return cls.open_with(path, header, clock)
+
+    @classmethod
+    def open_with(
+        cls, path: str | Path, header: Header, clock: Callable[[], float] = time.time
+    ) -> Recorder:
+        """Start a recording with a ready header (see ``header_for``)."""
+        path = Path(path)
+        try:  # the reader would refuse it: refuse it before the flight, not after
+            header = msgspec.convert(msgspec.to_builtins(header), Header)
+        except msgspec.ValidationError as err:
+            raise ValueError(f"{path}: bad recording header: {err}") from None
+        try:
+            file = path.open("a", encoding="utf-8")  # "a": never truncates what is there
+        except OSError as err:
+            raise ValueError(f"{path}: cannot write recording ({err.strerror})") from None
+        if file.tell() > 0:
+            file.close()
+            raise ValueError(f"{path}: recording already exists and is not empty; not overwriting")
+        return cls(path, file, header, clock)
+
+    def write(self, msg: Message, t: float | None = None) -> None:
+        """Append one message heard at ``t`` (default: now on the recorder's clock)."""
+        t = self._clock() if t is None else t
+        line = f'{{"t":{msgspec.json.encode(float(t)).decode()},"msg":{messages.to_json(msg)}}}'
+        with self._lock:
+            if self._file.closed:
+                return  # a listener firing after close(): nothing to write to
+            self._write_line(line)
+            self.counts[kind_of(msg)] += 1
+            self._sync()
+
+    def attach(self, node: GossipNode) -> None:
+        """Record everything a ground-station node hears: states, beacons, traces,
+        detections and the ground stations' command logs."""
+        node.on_state(self.write)
+        node.on_beacon(self.write)
+        node.on_trace(self.write)
+        node.on_detection(self.write)
+        node.on_log(self.write)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._file.closed:
+                return
+            self._sync(force=True)
+            self._file.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _write_line(self, line: str) -> None:
+        self._file.write(line + "\n")  # one write call per line, flushed at once
+        self._file.flush()
+
+    def _sync(self, force: bool = False) -> None:
+        now = _monotonic()
+        if force or now - self._last_sync >= FSYNC_EVERY_S:
+            os.fsync(self._file.fileno())
+            self._last_sync = now
+
+
+@dataclass
+class Recording:
+    """A recording read back: its header, (receive time, message) lines, lines skipped."""
+
+    path: Path
+    header: Header
+    lines: list[tuple[float, Message]] = field(default_factory=list)
+    skipped: int = 0  # lines that were not a valid message (torn, garbage, unknown kind)
+
+    def counts(self) -> Counter[str]:
+        return Counter(kind_of(m) for _, m in self.lines)
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recording; a bad header raises one-line ValueError, bad lines are counted."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            rec = Recording(path, _header(path, f.readline()))
+            for row in f:  # streamed: a long flight is hundreds of MB
+                if not row.strip():
+                    continue
+                parsed = _message_line(row)
+                if parsed is None:
+                    rec.skipped += 1
+                else:
+                    rec.lines.append(parsed)
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read recording ({err.strerror})") from None
+    return rec
+
+
+class _Kind(msgspec.Struct):
+    kind: str = ""
+    version: int = 0
+
+
+def _header(path: Path, row: bytes) -> Header:
+    if not row.strip():
+        raise ValueError(f"{path}: not a flight recording (empty, no header line)")
+    try:
+        head = msgspec.json.decode(row, type=_Kind)  # version first: a newer header may
+        if head.kind == "header" and head.version != VERSION:  # have fields we do not know
+            raise ValueError(
+                f"{path}: recording version {head.version} is not supported (only {VERSION})"
+            )
+        return msgspec.json.decode(row, type=Header)
+    except (msgspec.DecodeError, msgspec.ValidationError) as err:
+        why = " ".join(str(err).split())
+        raise ValueError(f"{path}: not a flight recording (bad header line: {why})") from None
+
+
+def _message_line(row: bytes) -> tuple[float, Message] | None:
+    try:
+        line = _line_decoder.decode(row)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    if not math.isfinite(line.t):
+        return None
+    msg = messages.from_json(bytes(line.msg).decode())
+    if msg is None:
+        msg = _with_nan(line.msg)
+    return None if msg is None else (line.t, msg)
+
+
+def _with_nan(raw: msgspec.Raw) -> Message | None:
+    """Decode a message whose NaN floats were written as null (JSON has no NaN): put the
+    NaN back and go through the wire decoder, so the usual validation still applies."""
+    try:
+        items = msgspec.json.decode(raw)
+    except msgspec.DecodeError:
+        return None
+    if not (isinstance(items, list) and items and isinstance(items[0], str)):
+        return None
+    floats = _FLOAT_AT.get(items[0], ())
+    for i in floats:
+        if i < len(items) and items[i] is None:
+            items[i] = math.nan
+    return messages.decode(msgspec.msgpack.encode(items))

@@ -1,0 +1,161 @@
+"""The ground station: signed commands to networks and drones, on the swarm it observes.
+
+Every command goes to one drone as a Zenoh query and waits for its signed Ack (one retry
+with the same command id, which the drone answers idempotently). A copy of each command
+and Ack is published on the fleet's log topic for recorders. Split is all-or-nothing
+(SPEC 7): if any chosen drone does not acknowledge its new channel, the ones that did are
+put back and the error names the ones that did not answer.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarmctl.config import Config
+from swarmctl.core.network import Refused, plan_split
+from swarmctl.gcs.observe import SwarmView, observe
+from swarmctl.gossip.messages import Ack, Action, Command, NodeState, Vec2
+from swarmctl.gossip.node import GossipNode, NoAnswer
+
+
+class CommandFailed(Exception):
+    """A command the swarm refused or did not answer (one line, names the drones)."""
+
+
+@dataclass
+class Outcome:
+    """What a ground-station operation did: per drone, its Ack."""
+
+    what: str
+    acks: dict[int, Ack] = field(default_factory=dict)
+    detail: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.acks) and all(a.ok for a in self.acks.values())
+
+    def failed(self) -> list[int]:
+        return sorted(n for n, a in self.acks.items() if not a.ok)
+
+
+class GroundStation:
+    def __init__(self, node: GossipNode, config: Config, clock: Callable[[], float] = time.time):
+        self.node, self.config, self._clock = node, config, clock
+        self.timeout_s = config.gossip.command_timeout_s
+
+    # --- seeing ------------------------------------------------------------------------
+    def states(self) -> list[NodeState]:
+        return self.node.neighbours()
+
+    def view(self) -> SwarmView:
+        return observe(self.states(), self._clock(), self.config.uav.comm_range_m)
+
+    async def settle(self, seconds: float | None = None) -> SwarmView:
+        """Listen long enough to have heard every drone that is up (a state period and
+        some), then return what it sees."""
+        period = 1.0 / self.config.agent.state_rate_hz
+        await asyncio.sleep(seconds if seconds is not None else 2.5 * period + 0.5)
+        return self.view()
+
+    def members(self, channel: int) -> list[NodeState]:
+        return [s for s in self.states() if s.channel == channel]
+
+    def targets(self, channel: int | None) -> list[int]:
+        """Drones of ``channel`` (None: every drone heard)."""
+        return sorted(s.id for s in self.states() if channel is None or s.channel == channel)
+
+    # --- commanding --------------------------------------------------------------------
+    async def send(self, target: int, action: Action, **kw: object) -> Ack:
+        cmd = Command(f"gcs-{uuid.uuid4().hex[:12]}", target, action, self._clock(), **kw)
+        self.node.publish_log(cmd)
+        ack = None
+        for _ in range(2):  # a lost query or answer: ask again, the drone answers the same
+            try:
+                ack = await self.node.command(cmd, self.timeout_s)
+                break
+            except NoAnswer:
+                continue
+        if ack is None:
+            ack = Ack(cmd.id, target, False, f"no answer within {self.timeout_s:g} s (twice)")
+        self.node.publish_log(ack)
+        return ack
+
+    async def send_all(self, targets: Sequence[int], action: Action, **kw: object) -> Outcome:
+        acks = await asyncio.gather(*(self.send(t, action, **kw) for t in targets))
+        return Outcome(action.value, dict(zip(targets, acks, strict=True)))
+
+    async def broadcast(self, action: Action, channel: int | None) -> Outcome:
+        targets = self.targets(channel)
+        if not targets:
+            where = "the fleet" if channel is None else f"channel {channel}"
+            raise CommandFailed(f"{action.value}: no drone of {where} is heard")
+        return await self.send_all(targets, action)
+
+    async def relocate(self, channel: int, point: Vec2) -> Outcome:
+        root = self._root(channel)
+        ack = await self.send(root, Action.RELOCATE, point=point)
+        return Outcome("relocate", {root: ack}, f"channel {channel} root {root} -> {point}")
+
+    async def split(self, channel: int, area: Vec2, count: int) -> Outcome:
+        """Algorithm 1 on the observed channel; rolled back unless every node acknowledged."""
+        states = self.members(channel)
+        if not states:
+            raise CommandFailed(f"split: channel {channel} is not heard")
+        ids = np.array([s.id for s in states], dtype=np.int64)
+        pos = np.array([s.pos for s in states], dtype=float)
+        centre = np.array([s.centre for s in states], dtype=float)
+        is_root = np.array([s.role.value == "root" for s in states])
+        alive = np.ones(len(states), dtype=bool)
+        try:
+            plan = plan_split(
+                ids,
+                pos,
+                centre,
+                np.full(len(states), channel),
+                is_root,
+                alive,
+                channel,
+                area,
+                count,
+                self.config.uav.comm_range_m,
+            )
+        except Refused as err:
+            raise CommandFailed(f"split refused: {err}") from None
+        new = plan.new_root
+        first = await self.send(new, Action.SET_CHANNEL, channel=new)
+        acks = {new: first}
+        if first.ok:
+            rest = [m for m in plan.members if m != new]
+            acks.update((await self.send_all(rest, Action.SET_CHANNEL, channel=new)).acks)
+        if all(a.ok for a in acks.values()):
+            moved = await self.send(new, Action.RELOCATE, point=area)
+            if moved.ok:
+                return Outcome("split", acks, f"channel {new}: {', '.join(map(str, plan.members))}")
+            acks[new] = moved
+        failed = sorted(n for n, a in acks.items() if not a.ok)
+        done = [n for n, a in acks.items() if a.ok]
+        await self.send_all(done, Action.SET_CHANNEL, channel=channel)  # roll back
+        reasons = "; ".join(f"{n}: {acks[n].reason}" for n in failed)
+        raise CommandFailed(f"split rolled back: drones {failed} did not accept ({reasons})")
+
+    async def merge(self, src: int, dst: int) -> Outcome:
+        if src == dst:
+            raise CommandFailed(f"merge: cannot merge channel {src} into itself")
+        self._root(dst)
+        movers = self.targets(src)
+        if not movers:
+            raise CommandFailed(f"merge: channel {src} is not heard")
+        return await self.send_all(movers, Action.MERGE_INTO, channel=dst)
+
+    def _root(self, channel: int) -> int:
+        roots = [s.id for s in self.members(channel) if s.role.value == "root"]
+        if len(roots) != 1:
+            heard = "no root" if not roots else f"{len(roots)} roots ({roots})"
+            raise CommandFailed(f"channel {channel}: {heard} heard")
+        return roots[0]
