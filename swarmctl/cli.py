@@ -7,6 +7,7 @@ results go to stdout, progress and diagnostics to stderr.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -346,7 +347,7 @@ def launch(
 
 
 @cli.command()
-@click.option("--drones", type=click.IntRange(2, 100), default=20, show_default=True)
+@click.option("--drones", type=click.IntRange(3, 100), default=20, show_default=True)
 @click.option(
     "--duration",
     type=click.FloatRange(min=0),
@@ -439,13 +440,18 @@ def analyze(recording, events_file, events_model, seed, plot, as_json, config_pa
     except ValueError as err:
         raise UserError(str(err)) from None
     if plot is not None:
-        flight.plot_flight(result, _prepare_output(plot, "--plot"))
+        try:
+            flight.plot_flight(result, _prepare_output(plot, "--plot"))
+        except (OSError, ValueError) as err:
+            raise UserError(f"--plot {plot}: {err}") from None
     if as_json:
         click.echo(
             json.dumps(
                 {
-                    "edr": result.edr,
-                    "delivered_edr": result.delivered_edr,
+                    "edr": result.edr if math.isfinite(result.edr) else None,
+                    "delivered_edr": result.delivered_edr
+                    if math.isfinite(result.delivered_edr)
+                    else None,
                     "drones": len(result.drones),
                     "duration_s": result.duration,
                     "counts": result.counts,

@@ -49,11 +49,11 @@ class ZenohOptions:
     listen: tuple[str, ...] = ()
 
     async def open(self) -> ZenohTransport:
-        config = zenoh_config(
-            self.file, mode=self.mode, connect=self.connect, listen=self.listen,
-            multicast_scouting=False if not self.file else None,
-        )  # fmt: skip
         try:
+            config = zenoh_config(
+                self.file, mode=self.mode, connect=self.connect, listen=self.listen,
+                multicast_scouting=False if not self.file else None,
+            )  # fmt: skip
             return await ZenohTransport.open(config, OPEN_TIMEOUT_S)
         except TimeoutError:
             raise LaunchError(f"zenoh session did not open within {OPEN_TIMEOUT_S:g} s") from None

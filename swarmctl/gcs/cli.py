@@ -40,11 +40,22 @@ def _point(text: str, option: str) -> tuple[float, float]:
 
 
 class Context:
-    def __init__(self, config: Config, zenoh_file: str | None, connect: tuple[str, ...], mode: str):
-        self.config, self.zenoh_file, self.connect, self.mode = config, zenoh_file, connect, mode
+    def __init__(
+        self,
+        config: Config,
+        path: Path,
+        zenoh_file: str | None,
+        connect: tuple[str, ...],
+        mode: str,
+    ):
+        self.config, self.config_path = config, path
+        self.zenoh_file, self.connect, self.mode = zenoh_file, connect, mode
 
-    def run(self, job: Callable[..., Awaitable[T]]) -> T:
-        """Open a ground station, let it hear the swarm, run ``job(station)``, close."""
+    def run(
+        self, job: Callable[..., Awaitable[T]], before_start: Callable[..., None] | None = None
+    ) -> T:
+        """Open a ground station, let it hear the swarm, run ``job(station)``, close.
+        ``before_start(node)`` runs before the node subscribes (a recorder misses nothing)."""
         from swarmctl.agent.launch import LaunchError, ZenohOptions, fleet_key
         from swarmctl.gcs.station import CommandFailed, GroundStation
         from swarmctl.gossip.node import GossipNode
@@ -54,6 +65,8 @@ class Context:
             connect = self.connect or (() if self.zenoh_file else (DEFAULT_ROUTER,))
             zenoh = ZenohOptions(self.zenoh_file, self.mode, connect)
             node = GossipNode(await zenoh.open(), self.config.gossip, key, None)
+            if before_start is not None:
+                before_start(node)
             await node.start()
             try:
                 station = GroundStation(node, self.config)
@@ -96,7 +109,7 @@ def gcs(ctx, config_path, overrides, zenoh_file, connect, mode) -> None:
         raise UserError(str(err)) from None
     if config.fleet is None:
         raise UserError(f"{config_path}: fleet: missing section (origin, key_file, size)")
-    ctx.obj = Context(config, zenoh_file, tuple(connect), mode)
+    ctx.obj = Context(config, config_path, zenoh_file, tuple(connect), mode)
 
 
 @gcs.command()
@@ -204,17 +217,17 @@ for _action in (Action.TAKEOFF, Action.HOLD, Action.RESUME, Action.LAND, Action.
 def record(ctx: Context, out: Path, duration: float | None) -> None:
     """Write every state, beacon, trace, detection, command and Ack to FILE (JSON lines)."""
 
-    async def job(station):
-        recorder = open_recorder(out, ctx.config)
-        recorder.attach(station.node)
-        click.echo(f"recording to {out}", err=True)
-        try:
-            await (asyncio.sleep(duration) if duration else asyncio.Event().wait())
-        finally:
-            recorder.close()
+    recorder = open_recorder(out, ctx.config, ctx.config_path)  # before connecting: fail fast
 
-    with contextlib.suppress(KeyboardInterrupt):
-        ctx.run(job)
+    async def job(station):
+        click.echo(f"recording to {out}", err=True)
+        await (asyncio.sleep(duration) if duration else asyncio.Event().wait())
+
+    try:
+        with contextlib.suppress(KeyboardInterrupt):
+            ctx.run(job, before_start=recorder.attach)
+    finally:
+        recorder.close()
 
 
 def open_recorder(path: Path, config: Config, config_path: Path | None = None) -> Recorder:

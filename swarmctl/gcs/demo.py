@@ -54,13 +54,17 @@ class DemoResult:
     def to_dict(self) -> dict[str, object]:
         return {
             "phases": [{"name": p.name, "ok": p.ok, "detail": p.detail} for p in self.phases],
-            "edr": self.edr,
-            "delivered_edr": self.delivered_edr,
+            "edr": _finite_or_none(self.edr),
+            "delivered_edr": _finite_or_none(self.delivered_edr),
             "drones": self.drones,
             "out": self.out,
             "files": self.files,
             "seconds": {p.name: round(p.seconds, 1) for p in self.phases},
         }
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None  # JSON has no NaN
 
 
 class Mission:
@@ -139,8 +143,10 @@ async def fly(mission: Mission, drones: int, dwell_s: float) -> None:
         await asyncio.sleep(dwell_s)
         moved = st.view().network(0)
         shift = moved.centroid[0] - net.centroid[0] if moved else math.nan
-        ok = ok and moved is not None and moved.connected
-        return ok, f"root {net.root} centre 40 m west; network centroid moved {shift:+.0f} m east"
+        # the members must have followed: the centroid moves (most of) the 40 m too
+        ok = ok and moved is not None and moved.connected and -55.0 <= shift <= -20.0
+        way = "west" if shift < 0 else "east"
+        return ok, f"root {net.root} centre 40 m west; network centroid {abs(shift):.0f} m {way}"
 
     site: dict[str, object] = {}
 
@@ -149,7 +155,7 @@ async def fly(mission: Mission, drones: int, dwell_s: float) -> None:
         area = (min(net.centroid[0] + 170.0, box.x_max - 60.0), net.centroid[1])
         count = max(1, drones // 3)
         out = await st.split(0, area, count)
-        new = next(iter(out.acks))  # the new root answers first; its id is the channel
+        new = int(out.channel)
         site.update(channel=new, area=area, count=count)
         ok = await mission.until(
             lambda v: (
@@ -222,7 +228,11 @@ async def run_demo(
             recorder.close()
     result = mission.result
     result.drones, result.out = drones, str(out)
-    result.files = evaluate(config, recording, out, seed, result)
+    try:
+        result.files = evaluate(config, recording, out, seed, result)
+    except ValueError as err:  # nothing recorded (stopped before any drone was heard)
+        result.phases.append(PhaseResult("edr", False, str(err)))
+        return result
     say(f"EDR {result.edr:.3f} (delivered {result.delivered_edr:.3f}), static events, seed {seed}")
     return result
 

@@ -250,7 +250,11 @@ def _message_line(row: bytes) -> tuple[float, Message] | None:
         return None
     if not math.isfinite(line.t):
         return None
-    msg = messages.from_json(bytes(line.msg).decode())
+    try:
+        text = bytes(line.msg).decode()
+    except UnicodeDecodeError:  # a damaged line: skipped like any other
+        return None
+    msg = messages.from_json(text)
     if msg is None:
         msg = _with_nan(line.msg)
     return None if msg is None else (line.t, msg)

@@ -17,10 +17,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from swarmctl.agent.control import in_network
+from swarmctl.agent.membership import eligible
 from swarmctl.config import Config
 from swarmctl.core.network import Refused, plan_split
 from swarmctl.gcs.observe import SwarmView, observe
-from swarmctl.gossip.messages import Ack, Action, Command, NodeState, Vec2
+from swarmctl.gossip.messages import Ack, Action, Command, NodeState, Role, Vec2
 from swarmctl.gossip.node import GossipNode, NoAnswer
 
 
@@ -35,6 +37,7 @@ class Outcome:
     what: str
     acks: dict[int, Ack] = field(default_factory=dict)
     detail: str = ""
+    channel: int | None = None  # the channel it made (split)
 
     @property
     def ok(self) -> bool:
@@ -67,8 +70,17 @@ class GroundStation:
         return [s for s in self.states() if s.channel == channel]
 
     def targets(self, channel: int | None) -> list[int]:
-        """Drones of ``channel`` (None: every drone heard)."""
-        return sorted(s.id for s in self.states() if channel is None or s.channel == channel)
+        """Drones of ``channel``; None: every drone heard or whose liveliness token is up
+        (a drone whose last state was lost still gets the command)."""
+        heard = {s.id for s in self.states() if channel is None or s.channel == channel}
+        return sorted(heard | self.node.alive if channel is None else heard)
+
+    def inside_fence(self, point: Vec2) -> bool:
+        b, margin = self.config.field_box(), self.config.vf.circle_radius_m
+        return (
+            b.x_min + margin <= point[0] <= b.x_max - margin
+            and b.y_min + margin <= point[1] <= b.y_max - margin
+        )
 
     # --- commanding --------------------------------------------------------------------
     async def send(self, target: int, action: Action, **kw: object) -> Ack:
@@ -82,7 +94,8 @@ class GroundStation:
             except NoAnswer:
                 continue
         if ack is None:
-            ack = Ack(cmd.id, target, False, f"no answer within {self.timeout_s:g} s (twice)")
+            why = f"ground station: no answer within {self.timeout_s:g} s (twice)"
+            ack = Ack(cmd.id, target, False, why)
         self.node.publish_log(ack)
         return ack
 
@@ -103,45 +116,51 @@ class GroundStation:
         return Outcome("relocate", {root: ack}, f"channel {channel} root {root} -> {point}")
 
     async def split(self, channel: int, area: Vec2, count: int) -> Outcome:
-        """Algorithm 1 on the observed channel; rolled back unless every node acknowledged."""
-        states = self.members(channel)
+        """Algorithm 1 on the observed channel; rolled back unless every node acknowledged
+        its new channel and the new root its relocation."""
+        states = [s for s in self.members(channel) if eligible(s)]
         if not states:
-            raise CommandFailed(f"split: channel {channel} is not heard")
+            raise CommandFailed(f"split: channel {channel} has no drone flying it")
+        if not self.inside_fence(area):
+            raise CommandFailed(f"split refused: area {area} is outside the geofence")
         ids = np.array([s.id for s in states], dtype=np.int64)
         pos = np.array([s.pos for s in states], dtype=float)
         centre = np.array([s.centre for s in states], dtype=float)
-        is_root = np.array([s.role.value == "root" for s in states])
+        is_root = np.array([s.role is Role.ROOT for s in states])
         alive = np.ones(len(states), dtype=bool)
         try:
             plan = plan_split(
-                ids,
-                pos,
-                centre,
-                np.full(len(states), channel),
-                is_root,
-                alive,
-                channel,
-                area,
-                count,
-                self.config.uav.comm_range_m,
-            )
+                ids, pos, centre, np.full(len(states), channel), is_root, alive, channel,
+                area, count, self.config.uav.comm_range_m,
+            )  # fmt: skip
         except Refused as err:
             raise CommandFailed(f"split refused: {err}") from None
         new = plan.new_root
-        first = await self.send(new, Action.SET_CHANNEL, channel=new)
-        acks = {new: first}
-        if first.ok:
+        if new in {s.channel for s in self.states()}:
+            raise CommandFailed(f"split refused: drone {new} would found channel {new}, in use")
+        sent = [new]
+        acks = {new: await self.send(new, Action.SET_CHANNEL, channel=new)}
+        if acks[new].ok:
             rest = [m for m in plan.members if m != new]
+            sent += rest
             acks.update((await self.send_all(rest, Action.SET_CHANNEL, channel=new)).acks)
         if all(a.ok for a in acks.values()):
             moved = await self.send(new, Action.RELOCATE, point=area)
             if moved.ok:
-                return Outcome("split", acks, f"channel {new}: {', '.join(map(str, plan.members))}")
-            acks[new] = moved
+                members = ", ".join(map(str, plan.members))
+                return Outcome("split", acks, f"channel {new}: {members}", channel=new)
+            acks = {**acks, new: moved}
         failed = sorted(n for n, a in acks.items() if not a.ok)
-        done = [n for n, a in acks.items() if a.ok]
-        await self.send_all(done, Action.SET_CHANNEL, channel=channel)  # roll back
         reasons = "; ".join(f"{n}: {acks[n].reason}" for n in failed)
+        # back to the old channel: every drone that was asked to move, answered or not
+        # (one that never moved is not changed by it)
+        back = await asyncio.shield(self.send_all(sent, Action.SET_CHANNEL, channel=channel))
+        stuck = back.failed()
+        if stuck:
+            raise CommandFailed(
+                f"split failed ({reasons}) and the rollback is incomplete: drones {stuck} "
+                f"may still be on channel {new}"
+            )
         raise CommandFailed(f"split rolled back: drones {failed} did not accept ({reasons})")
 
     async def merge(self, src: int, dst: int) -> Outcome:
@@ -154,7 +173,7 @@ class GroundStation:
         return await self.send_all(movers, Action.MERGE_INTO, channel=dst)
 
     def _root(self, channel: int) -> int:
-        roots = [s.id for s in self.members(channel) if s.role.value == "root"]
+        roots = [s.id for s in self.members(channel) if s.role is Role.ROOT and in_network(s)]
         if len(roots) != 1:
             heard = "no root" if not roots else f"{len(roots)} roots ({roots})"
             raise CommandFailed(f"channel {channel}: {heard} heard")

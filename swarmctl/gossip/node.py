@@ -281,6 +281,8 @@ class GossipNode:
         if not isinstance(msg, RootBeacon) or Keys.last_int(key) != msg.channel:
             self._refuse("mismatched", key)
             return
+        for listener in self._beacon_listeners:  # every verified beacon, also losing ones
+            listener(msg)
         # per channel the best claim wins: higher epoch, then the lower root id (two nodes
         # that both elected themselves), then the newer beacon; a stale entry always yields
         now, old = self._clock(), self._beacons.get(msg.channel)
@@ -289,8 +291,6 @@ class GossipNode:
             self.counters["old beacon"] += 1
             return
         self._beacons[msg.channel] = (now, msg)
-        for listener in self._beacon_listeners:
-            listener(msg)
 
     def _on_detection(self, key: str, payload: bytes) -> None:
         self._dispatch(key, payload, Detection, self._detection_listeners)

@@ -110,11 +110,29 @@ class ZenohTransport:
         serve(str(query.key_expr), payload, reply)
 
     async def query(self, key: str, payload: bytes, timeout_s: float) -> list[bytes]:
-        def ask() -> list[bytes]:
-            replies = self._session.get(key, payload=payload, timeout=timeout_s)
-            return [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+        """The replies that came before ``timeout_s``. Non-blocking (replies arrive on a
+        callback), so a ground station can have many queries in flight at once."""
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[None] = loop.create_future()
+        replies: list[bytes] = []
 
-        return await asyncio.wait_for(asyncio.to_thread(ask), timeout_s + 2.0)
+        def later(fn: Callable[..., None], *args: object) -> None:
+            with contextlib.suppress(RuntimeError):  # the loop is gone: nobody waits
+                loop.call_soon_threadsafe(fn, *args)
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                later(replies.append, reply.ok.payload.to_bytes())
+
+        def finished() -> None:  # after every reply, on the loop: mark the query done
+            if not done.done():
+                done.set_result(None)
+
+        handler = zenoh.handlers.Callback(on_reply, lambda: later(finished))
+        self._session.get(key, handler, payload=payload, timeout=timeout_s)
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(asyncio.shield(done), timeout_s + 2.0)
+        return replies
 
     def declare_token(self, key: str) -> Handle:
         return self._keep(self._session.liveliness().declare_token(key))
