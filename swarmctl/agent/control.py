@@ -127,6 +127,31 @@ def force_update(
     )
 
 
+def warm_up(params: VFParams, box: FieldBox, r_comm: float) -> None:
+    """Run the compiled kernels once, before any loop starts: numba compiles on first call
+    (seconds without a cache), and on the event loop that would starve the vehicle links."""
+    from swarmctl.gossip.messages import NodeState
+
+    cx, cy = (box.x_min + box.x_max) / 2, (box.y_min + box.y_max) / 2
+    other = NodeState(
+        1,
+        0,
+        Role.MONITOR,
+        0.0,
+        1,
+        (cx + 1.0, cy),
+        (cx + 1.0, cy),
+        (0.0, 0.0),
+        0.0,
+        1.0,
+        1.0,
+        "guided",
+    )
+    for is_root in (True, False):
+        own = Own(0, 0, is_root, (cx, cy), (cx, cy))
+        force_update(own, [other], RootView((cx, cy), (cx + 5.0, cy)), 0.0, params, box, r_comm)
+
+
 def separation_velocity(
     own_id: int, pos: Vec2, heard: Sequence[NodeState], min_separation_m: float, gain: float
 ) -> Vec2:

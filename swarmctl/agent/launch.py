@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import msgspec
 
+from swarmctl.agent.control import warm_up
 from swarmctl.agent.phases import AIRBORNE, Phase
 from swarmctl.agent.runtime import Agent
 from swarmctl.config import Config
@@ -104,6 +105,7 @@ async def start_agents(
     if len(ids) != len(vehicles):
         raise LaunchError("one vehicle connection per agent id is needed")
     key, settings = fleet_key(config), link_settings(config)
+    warm_up(config.vf_params(), config.field_box(), config.uav.comm_range_m)
     assert config.fleet is not None
     try:
         links = [open_link(vehicle, settings) for vehicle in vehicles]

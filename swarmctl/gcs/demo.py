@@ -25,6 +25,7 @@ from swarmctl.gcs import analyze as flight
 from swarmctl.gcs.observe import SwarmView
 from swarmctl.gcs.recording import Recorder, header_for, read_recording
 from swarmctl.gcs.station import CommandFailed, GroundStation
+from swarmctl.gcs.station import warm_up as station_warm_up
 from swarmctl.gossip.messages import Action
 
 POLL_S = 0.5
@@ -216,6 +217,7 @@ async def run_demo(
     config = config.with_overrides({"agent.altitude_m": 10.0, "agent.layer_step_m": 2.0})
     rtl_alt = config.agent.layer_altitude(config.agent.layers - 1) + 5.0
     params = {"RTL_RETURN_ALT": rtl_alt}
+    station_warm_up(config.uav.comm_range_m)  # agents warm up theirs in LocalFleet
     async with LocalFleet(config, drones, vehicle_params=params) as fleet:
         say(f"{drones} mock PX4 vehicles, {drones} agents and a Zenoh router on 127.0.0.1")
         station = GroundStation(fleet.observer, fleet.config)

@@ -22,6 +22,7 @@ from swarmctl.agent.membership import eligible
 from swarmctl.config import Config
 from swarmctl.core.network import Refused, plan_split
 from swarmctl.gcs.observe import SwarmView, observe
+from swarmctl.gcs.observe import connected as connected_points
 from swarmctl.gossip.messages import Ack, Action, Command, NodeState, Role, Vec2
 from swarmctl.gossip.node import GossipNode, NoAnswer
 
@@ -45,6 +46,15 @@ class Outcome:
 
     def failed(self) -> list[int]:
         return sorted(n for n, a in self.acks.items() if not a.ok)
+
+
+def warm_up(r_comm: float) -> None:
+    """Compile the kernels the ground station uses (the view's connectivity, the split
+    plan) before flying: compiling on first use would stall an event loop it shares."""
+    pos = np.array([[0.0, 0.0], [r_comm / 2, 0.0], [r_comm, 0.0]])
+    ids, ch = np.arange(3, dtype=np.int64), np.zeros(3, dtype=np.int64)
+    plan_split(ids, pos, pos, ch, ids == 0, np.ones(3, dtype=bool), 0, (r_comm, 0.0), 1, r_comm)
+    connected_points(pos, r_comm)
 
 
 class GroundStation:
