@@ -13,7 +13,7 @@ import asyncio
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -256,4 +256,4 @@ def evaluate(
     return {"recording": str(recording), "events": str(events_path), "plot": str(plot)}
 
 
-__all__ = ["DemoResult", "PhaseResult", "asdict", "run_demo"]
+__all__ = ["DemoResult", "PhaseResult", "run_demo"]
