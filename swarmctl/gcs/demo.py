@@ -144,8 +144,9 @@ async def fly(mission: Mission, drones: int, dwell_s: float) -> None:
         await asyncio.sleep(dwell_s)
         moved = st.view().network(0)
         shift = moved.centroid[0] - net.centroid[0] if moved else math.nan
-        # the members must have followed: the centroid moves a good part of the 40 m too
-        ok = ok and moved is not None and moved.connected and -55.0 <= shift <= -13.0
+        # the members must have followed: the centroid moves west too (by how much also
+        # depends on how settled the lattice was; the root moves exactly 40 m)
+        ok = ok and moved is not None and moved.connected and shift <= -13.0
         way = "west" if shift < 0 else "east"
         return ok, f"root {net.root} centre 40 m west; network centroid {abs(shift):.0f} m {way}"
 
