@@ -163,7 +163,7 @@ async def fly(mission: Mission, drones: int, dwell_s: float) -> None:
             lambda v: (
                 (n := v.network(new)) is not None
                 and len(n.members) == count
-                and math.dist(n.centroid, area) < 25.0
+                and math.dist(n.centroid, area) < rho
                 and n.connected
                 and (m := v.network(0)) is not None
                 and m.connected
