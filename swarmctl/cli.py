@@ -18,6 +18,7 @@ from swarmctl.core.events import EventModel
 from swarmctl.sim.algorithms import ALGORITHMS
 
 DEFAULT_CONFIG = Path("configs/paper.yaml")
+LIVE_CONFIG = Path("configs/live.yaml")
 ALGORITHM_NAMES = tuple(ALGORITHMS)
 EVENT_MODELS = tuple(m.value for m in EventModel)
 
@@ -50,6 +51,14 @@ config_option = click.option(
     default=DEFAULT_CONFIG,
     show_default=True,
     help="YAML configuration file.",
+)
+live_config_option = click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=LIVE_CONFIG,
+    show_default=True,
+    help="Live-fleet configuration (field, fleet, agent, link, gossip, events).",
 )
 set_option = click.option(
     "--set",
@@ -358,13 +367,7 @@ def launch(
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("demo-out"))
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object at the end.")
-@click.option(
-    "--config",
-    "config_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("configs/live.yaml"),
-    show_default=True,
-)
+@live_config_option
 @set_option
 def demo(drones, duration, out, seed, as_json, config_path, overrides) -> None:
     """Fly the whole system on this machine: router, mock fleet, agents, ground station
@@ -408,14 +411,7 @@ def demo(drones, duration, out, seed, as_json, config_path, overrides) -> None:
 @click.option("--seed", type=click.IntRange(min=0), default=None)
 @click.option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-@click.option(
-    "--config",
-    "config_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("configs/live.yaml"),
-    show_default=True,
-    help="Events section for --events-model.",
-)
+@live_config_option
 def analyze(recording, events_file, events_model, seed, plot, as_json, config_path) -> None:
     """EDR of a recorded flight (the simulator's detection code), and delivered EDR
     (detections by drones connected to their root at that moment)."""
