@@ -13,7 +13,8 @@ from pathlib import Path
 
 import click
 
-from swarmctl.config import Config, ConfigError, load_config, parse_overrides
+from swarmctl.cli_common import UserError, load
+from swarmctl.config import ConfigError
 from swarmctl.core.events import EventModel
 from swarmctl.sim.algorithms import ALGORITHMS
 
@@ -21,19 +22,6 @@ DEFAULT_CONFIG = Path("configs/paper.yaml")
 LIVE_CONFIG = Path("configs/live.yaml")
 ALGORITHM_NAMES = tuple(ALGORITHMS)
 EVENT_MODELS = tuple(m.value for m in EventModel)
-
-
-class UserError(click.ClickException):
-    """A problem with what the user asked for: one line, exit code 2."""
-
-    exit_code = 2
-
-
-def _load(config_path: Path, overrides: tuple[str, ...]) -> Config:
-    try:
-        return load_config(config_path, parse_overrides(overrides))
-    except ConfigError as err:
-        raise UserError(str(err)) from None
 
 
 def _prepare_output(path: Path, option: str) -> Path:
@@ -108,7 +96,7 @@ def simulate(
     from swarmctl.sim.runner import TooLarge, check_size
     from swarmctl.sim.runner import simulate as run
 
-    config = _load(config_path, overrides)
+    config = load(config_path, overrides)
     if plot is not None:
         if plot.suffix.lower() != ".png":
             raise UserError(f"--plot {plot}: expected a .png file name")
@@ -194,7 +182,7 @@ def experiment(
     from swarmctl.sim.plot import plot_figure
     from swarmctl.sim.runner import TooLarge, check_size
 
-    config = _load(config_path, overrides)
+    config = load(config_path, overrides)
     figures = sorted(FIGURES) if figure == "all" else [int(figure)]
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -284,9 +272,7 @@ def _fly(config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mod
     from swarmctl.agent.launch import AgentsFailed, LaunchError, ZenohOptions, launch
     from swarmctl.logs import setup_logging
 
-    config = _load(config_path, overrides)
-    if config.fleet is None:
-        raise UserError(f"{config_path}: fleet: missing section (origin, key_file, size)")
+    config = load(config_path, overrides, live=True)
     if max(ids) >= config.fleet.size:
         what = "--id" if len(ids) == 1 else "--first-id + --count - 1:"
         raise UserError(f"{what} {max(ids)}: must be below fleet.size ({config.fleet.size})")
@@ -378,9 +364,7 @@ def demo(drones, duration, out, seed, as_json, config_path, overrides) -> None:
     from swarmctl.gcs.demo import run_demo
     from swarmctl.logs import setup_logging
 
-    config = _load(config_path, overrides)
-    if config.fleet is None:
-        raise UserError(f"{config_path}: fleet: missing section (origin, key_file, size)")
+    config = load(config_path, overrides, live=True)
     _prepare_output(out / "flight.jsonl", "--out")
     setup_logging(level=logging.WARNING)
 
@@ -430,7 +414,7 @@ def analyze(recording, events_file, events_model, seed, plot, as_json, config_pa
             t0 = rec.header.started
             start, duration = flight.flight_window(rec, t0)
             events = flight.events_for(
-                _load(config_path, ()), EventModel(events_model), seed, start, max(duration, 1.0)
+                load(config_path, ()), EventModel(events_model), seed, start, max(duration, 1.0)
             )
         result = flight.analyze(rec, events, t0=t0)
     except ValueError as err:

@@ -59,8 +59,7 @@ def _load(file: Path | None) -> zenoh.Config:
     if file is None:
         return zenoh_config()
     try:
-        with file.open("rb"):
-            pass
+        file.open("rb").close()  # readable? (zenoh's own error would not say)
     except OSError as err:
         raise RouterError(f"--config {file}: cannot read it ({err.strerror or err})") from None
     try:

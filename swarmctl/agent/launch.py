@@ -20,6 +20,7 @@ import msgspec
 from swarmctl.agent.control import warm_up
 from swarmctl.agent.phases import AIRBORNE, Phase
 from swarmctl.agent.runtime import Agent
+from swarmctl.agent.settings import FleetSettings
 from swarmctl.config import Config
 from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey
@@ -62,22 +63,25 @@ class ZenohOptions:
             raise LaunchError(f"cannot open a zenoh session: {err}") from None
 
 
-def fleet_key(config: Config) -> FleetKey:
+def fleet_of(config: Config) -> FleetSettings:
+    """The config's fleet section; flying needs one."""
     if config.fleet is None:
         raise LaunchError("config has no fleet section (origin, key_file, size): cannot fly")
+    return config.fleet
+
+
+def fleet_key(config: Config) -> FleetKey:
     try:
-        return FleetKey.from_file(config.fleet.key_file)
+        return FleetKey.from_file(fleet_of(config).key_file)
     except ValueError as err:
         raise LaunchError(str(err)) from None
 
 
 def link_settings(config: Config) -> LinkSettings:
     """The link's options, with the fleet's origin and S_max as the speed clamp."""
-    if config.fleet is None:
-        raise LaunchError("config has no fleet section (origin, key_file, size): cannot fly")
     speed = min(config.link.max_speed_m_s, config.uav.speed_m_s)
     options = msgspec.structs.replace(config.link, max_speed_m_s=speed)
-    return LinkSettings.of(options, config.fleet.geo_origin)
+    return LinkSettings.of(options, fleet_of(config).geo_origin)
 
 
 async def run_agent(agent: Agent) -> None:
@@ -104,9 +108,8 @@ async def start_agents(
     started). Everything the operator can get wrong is checked before any session opens."""
     if len(ids) != len(vehicles):
         raise LaunchError("one vehicle connection per agent id is needed")
-    key, settings = fleet_key(config), link_settings(config)
+    key, settings, fleet = fleet_key(config), link_settings(config), fleet_of(config)
     warm_up(config.vf_params(), config.field_box(), config.uav.comm_range_m)
-    assert config.fleet is not None
     try:
         links = [open_link(vehicle, settings) for vehicle in vehicles]
     except ValueError as err:
@@ -115,7 +118,7 @@ async def start_agents(
     try:
         for node_id, link, vehicle in zip(ids, links, vehicles, strict=True):
             gossip = GossipNode(
-                await zenoh.open(), config.gossip, key, node_id, fleet_size=config.fleet.size
+                await zenoh.open(), config.gossip, key, node_id, fleet_size=fleet.size
             )
             reopen = functools.partial(open_link, vehicle, settings)
             agents.append(Agent(node_id, link, gossip, config, reopen=reopen))

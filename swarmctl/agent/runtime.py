@@ -284,10 +284,10 @@ class Agent:
             return
         if mono < self.retry_at:
             return
-        self.hear(now)
+        heard = self.hear(now)
         self._check_battery(tel, now)
         self._check_isolation(now)
-        self._check_root(now)
+        self._check_root(now, heard)
 
     def _taken_over(self, tel: Telemetry) -> bool:
         """The autopilot is in a mode this agent did not put it in (judged on telemetry
@@ -329,11 +329,10 @@ class Agent:
                 self.event("still isolated: returning to launch")
                 ops.start(self, ops.rtl)
 
-    def _check_root(self, now: float) -> None:
+    def _check_root(self, now: float, heard: list[NodeState]) -> None:
         m, s = self.membership, self.settings
         if self.phase not in VF_PHASES:
             return
-        heard = self.gossip.neighbours()
         if not m.root_lost(heard, now, s.root_timeout_s, s.isolation_timeout_s):
             return
         lost = m.root_id

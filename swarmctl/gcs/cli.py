@@ -9,13 +9,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import math
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
 import click
 
-from swarmctl.config import Config, ConfigError, load_config, parse_overrides
+from swarmctl.cli_common import UserError, load
+from swarmctl.config import Config
 from swarmctl.gossip.messages import Action
 
 if TYPE_CHECKING:
@@ -25,16 +27,12 @@ T = TypeVar("T")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
 
-class UserError(click.ClickException):
-    exit_code = 2
-
-
 def _point(text: str, option: str) -> tuple[float, float]:
     try:
         a, b = (float(v) for v in text.split(","))
     except ValueError:
         raise UserError(f"{option} {text!r}: expected two numbers A,B") from None
-    if not all(map(lambda v: v == v and abs(v) != float("inf"), (a, b))):
+    if not (math.isfinite(a) and math.isfinite(b)):
         raise UserError(f"{option} {text!r}: must be finite")
     return a, b
 
@@ -103,12 +101,7 @@ class Context:
 @click.pass_context
 def gcs(ctx, config_path, overrides, zenoh_file, connect, mode) -> None:
     """Watch and command the swarm (signed commands over Zenoh)."""
-    try:
-        config = load_config(config_path, parse_overrides(overrides))
-    except ConfigError as err:
-        raise UserError(str(err)) from None
-    if config.fleet is None:
-        raise UserError(f"{config_path}: fleet: missing section (origin, key_file, size)")
+    config = load(config_path, overrides, live=True)
     ctx.obj = Context(config, config_path, zenoh_file, tuple(connect), mode)
 
 

@@ -48,7 +48,7 @@ class Action(enum.StrEnum):
 
 
 class _Message(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
-    pass
+    """Every message: a compact array on the wire, immutable, strict about its fields."""
 
 
 class NodeState(_Message, tag="state.2"):

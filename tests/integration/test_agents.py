@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from swarmctl.agent.local_fleet import LocalFleet
 from swarmctl.agent.runtime import Phase
 from swarmctl.config import load_config
-from swarmctl.core.network import component_labels, neighbour_csr
+from swarmctl.gcs.observe import connected
 from swarmctl.gossip.messages import Action, Flag
 from tests.live import Flight, LoopThread
 
@@ -52,14 +52,6 @@ def positions(agents) -> np.ndarray:
 def nearest(points: np.ndarray) -> np.ndarray:
     d, _ = cKDTree(points).query(points, k=2)
     return d[:, 1]
-
-
-def connected(points: np.ndarray, radius: float) -> bool:
-    n = len(points)
-    ptr, idx = neighbour_csr(
-        points, np.zeros(n, dtype=np.int64), np.ones(n, dtype=bool), np.arange(n), radius, n
-    )
-    return len(set(component_labels(ptr, idx).tolist())) == 1
 
 
 @pytest.fixture(scope="module")
