@@ -11,7 +11,15 @@ from sitl_mock.guidance import GuidanceLimits
 from sitl_mock.kinematics import Airframe
 from sitl_mock.modes import Behaviour, CopterMode, Personality
 from sitl_mock.params import INT8, INT16, INT32, REAL32, ParamDef, ParamEncoding, ParamStore
-from sitl_mock.personality import CAPABILITIES, AutopilotRules, ModeRequest, Outcome, finite_int
+from sitl_mock.personality import (
+    CAPABILITIES,
+    DEFAULT_RATES_HZ,
+    ArmRefusal,
+    AutopilotRules,
+    ModeRequest,
+    Outcome,
+    finite_int,
+)
 
 _F = mavlink
 _ALWAYS = _F.MAV_MODE_FLAG_STABILIZE_ENABLED | _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
@@ -30,6 +38,23 @@ class ArduCopterRules(AutopilotRules):
     sends_position_without_gps = True  # the EKF keeps publishing while dead-reckoning
     reverts_mode_on_disarm = False
     needs_setpoint_stream = False
+    # real: GPS fix ~11 s after boot, "EKF3 IMU0 is using GPS" ~40 s (../shared/sitl/README)
+    ekf_settle_s = 10.0
+    checks_modes_disarmed = False  # Copter::set_mode: "allow switching to any mode if disarmed"
+    ekf_ready_text = "EKF3 IMU0 is using GPS"
+    _ARM_TEXTS: ClassVar[dict[ArmRefusal, str]] = {
+        ArmRefusal.MODE: "Arm: Mode not armable",
+        ArmRefusal.POSITION: "Arm: Need Position Estimate",
+        ArmRefusal.OFFBOARD_SIGNAL: "Arm: Mode not armable",
+        ArmRefusal.BATTERY: "Arm: Battery below minimum arming voltage",
+    }
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.default_rates_hz = {**DEFAULT_RATES_HZ, mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1.0}
+
+    def arm_denied_text(self, reason: ArmRefusal) -> str:
+        return self._ARM_TEXTS[reason]
 
     _BEHAVIOUR: ClassVar[dict[int, Behaviour]] = {
         CopterMode.STABILIZE: Behaviour.HOVER, CopterMode.ACRO: Behaviour.HOVER,

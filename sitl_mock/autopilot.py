@@ -20,7 +20,7 @@ from sitl_mock.guidance import GuidanceLimits, NavEvent, NavState, enter, guide
 from sitl_mock.kinematics import ZERO3, Airframe, KinCommand, KinState, Motion, Vec3, step
 from sitl_mock.modes import Behaviour
 from sitl_mock.params import ParamStore
-from sitl_mock.personality import AutopilotRules, Outcome
+from sitl_mock.personality import ArmRefusal, AutopilotRules, Outcome
 
 Geodetic = tuple[float, float, float]  # latitude deg, longitude deg, altitude m AMSL
 
@@ -68,7 +68,10 @@ class Autopilot:
     """State machine of one vehicle under a personality's rules."""
 
     def __init__(self, sysid: int, rules: AutopilotRules, origin: Geodetic, now: float,
-                 battery_spec: bat.BatterySpec | None = None) -> None:
+                 battery_spec: bat.BatterySpec | None = None,
+                 ekf_settle_s: float | None = None) -> None:
+        """``ekf_settle_s``: boot until the position estimate is usable (None: the
+        personality's default; 0: at once)."""
         self.sysid = sysid
         self.rules = rules
         self.origin = origin  # EKF origin: the spawn point, different for every vehicle
@@ -96,6 +99,9 @@ class Autopilot:
         self._mode_after_disarm = self.custom_mode
         self._cache = _Cache()
         self._home_geo: tuple[Vec3, Geodetic] = (ZERO3, origin)
+        settle = rules.ekf_settle_s if ekf_settle_s is None else ekf_settle_s
+        self.ekf_ready_at = now + settle
+        self.ekf_ready = settle <= 0  # the EKF uses GPS: a position estimate exists
 
     # ------------------------------------------------------------------ queries
     def _behaviour(self) -> Behaviour:
@@ -107,9 +113,14 @@ class Autopilot:
         return self._behaviour()
 
     @property
-    def position_ok(self) -> bool:
-        """A global position estimate exists (GPS fix)."""
+    def gps_ok(self) -> bool:
+        """The GPS has a 3D fix (it comes before the EKF can use it)."""
         return not self.faults.gps_lost
+
+    @property
+    def position_ok(self) -> bool:
+        """A global position estimate exists: a GPS fix the EKF has settled on."""
+        return self.ekf_ready and not self.faults.gps_lost
 
     @property
     def limits(self) -> GuidanceLimits:
@@ -135,14 +146,18 @@ class Autopilot:
     def battery_volts(self) -> float:
         return bat.voltage(self.battery, self.battery_spec)
 
-    def prearm_failure(self) -> str | None:
-        """Why the vehicle may not arm now, or None when the pre-arm checks pass."""
+    def prearm_failure(self, now: float) -> ArmRefusal | None:
+        """Why the vehicle may not arm now in its current mode (the SYS_STATUS pre-arm bit
+        of both firmwares is for the current mode), or None when the checks pass."""
         if not self.rules.can_arm_in(self.custom_mode):
-            return f"mode {self.rules.mode_name(self.custom_mode)} not armable"
+            return ArmRefusal.MODE
         if self.rules.needs_position(self.custom_mode) and not self.position_ok:
-            return "need 3D fix"
+            return ArmRefusal.POSITION
+        if (self.rules.needs_setpoint_stream and self._behaviour() is Behaviour.GUIDED
+                and not self.setpoints_streaming(now)):
+            return ArmRefusal.OFFBOARD_SIGNAL  # PX4 back in OFFBOARD after a landing
         if self.battery.failed or self.charge_level >= bat.ChargeLevel.CRITICAL:
-            return "battery critical"
+            return ArmRefusal.BATTERY
         return None
 
     def setpoints_streaming(self, now: float) -> bool:
@@ -159,9 +174,9 @@ class Autopilot:
         """Arm (idempotent). ``force`` skips the pre-arm checks where the firmware allows it."""
         if self.armed:
             return Outcome.ACCEPTED
-        reason = None if force else self.prearm_failure()
+        reason = None if force else self.prearm_failure(now)
         if reason is not None:
-            self.say(_SEV_CRITICAL, f"Arming denied: {reason}")
+            self.say(_SEV_CRITICAL, self.rules.arm_denied_text(reason))
             return Outcome.REFUSED
         self.armed, self.has_flown = True, False
         self._ground_since = now if self.kin.on_ground else None
@@ -199,7 +214,9 @@ class Autopilot:
         if custom_mode == self.custom_mode and takeoff_alt_m is None:
             return Outcome.ACCEPTED
         if checks:
-            if self.rules.needs_position(custom_mode) and not self.position_ok:
+            position_checked = self.armed or self.rules.checks_modes_disarmed
+            if (position_checked and self.rules.needs_position(custom_mode)
+                    and not self.position_ok):
                 self.say(_SEV_CRITICAL, "Mode change failed: no position estimate")
                 return Outcome.REFUSED
             if behaviour is Behaviour.MISSION:
@@ -244,17 +261,19 @@ class Autopilot:
             self.counters.max_setpoint_speed_h = max(self.counters.max_setpoint_speed_h, speed)
 
     def apply_setpoint(self, now: float, pos: Vec3 | None, vel: Vec3 | None,
-                       yaw: float | None, yaw_rate: float | None) -> bool:
-        """Follow a decoded setpoint; False (ignored) when not in GUIDED/OFFBOARD."""
+                       yaw: float | None, yaw_rate: float | None,
+                       acc: Vec3 | None = None) -> bool:
+        """Follow a decoded setpoint (``acc``: feed-forward with a velocity); False
+        (ignored) when not in GUIDED/OFFBOARD."""
         if self._behaviour() is not Behaviour.GUIDED:
             self.counters.setpoints_ignored += 1
             return False
         nav = replace(self.nav, yaw=yaw, yaw_rate=yaw_rate, hold=None)
         if pos is not None:
-            self.nav = replace(nav, target=pos, velocity=None)
+            self.nav = replace(nav, target=pos, velocity=None, accel=None)
             self._velocity_setpoint_at = None
         elif vel is not None:
-            self.nav = replace(nav, velocity=vel, target=None)
+            self.nav = replace(nav, velocity=vel, target=None, accel=acc)
             self._velocity_setpoint_at = now
         else:
             self.nav = nav
@@ -290,6 +309,9 @@ class Autopilot:
     # ------------------------------------------------------------------ tick
     def update(self, now: float, dt: float) -> None:
         """Advance failsafes, guidance, physics and battery by ``dt`` seconds."""
+        if not self.ekf_ready and now >= self.ekf_ready_at:
+            self.ekf_ready = True
+            self.say(_SEV_INFO, self.rules.ekf_ready_text)
         self._check_failsafes(now)
         kin = self.kin
         if self.armed:
@@ -324,17 +346,30 @@ class Autopilot:
         if (timeout is not None and behaviour is Behaviour.GUIDED
                 and self._velocity_setpoint_at is not None
                 and now - self._velocity_setpoint_at > timeout):
-            self.nav = replace(self.nav, velocity=ZERO3)  # stop, stay in GUIDED
+            self.nav = replace(self.nav, velocity=ZERO3, accel=None)  # stop, stay in GUIDED
             self._velocity_setpoint_at = None
         loss = self.rules.offboard_loss_timeout(self.params)
         last = self._last_setpoint_at
         if (loss is not None and behaviour is Behaviour.GUIDED and self.armed
                 and (last is None or now - last > loss)):
-            self._failsafe(now, "offboard signal lost", Behaviour.HOVER)
+            self._offboard_lost(now)
         if (self.armed and not self.kin.on_ground and not self.position_ok
                 and self.rules.needs_position(self.custom_mode)):
             self._failsafe(now, "no global position", Behaviour.LAND)
         self._check_battery(now)
+
+    def _offboard_lost(self, now: float) -> None:
+        """PX4's offboard-loss failsafe: the mode COM_OBL_RC_ACT names; a stick mode with
+        no RC (the mock has none) sinks at landing speed until it lands, as real PX4."""
+        mode = self.rules.offboard_loss_mode(self.params)
+        if mode is None or not self.position_ok:
+            self._failsafe(now, "offboard signal lost", Behaviour.HOVER)
+            return
+        self.failsafe = "offboard signal lost"
+        self.say(_SEV_CRITICAL, "Failsafe: offboard signal lost")
+        self.set_mode(mode, now, checks=False)
+        if self.rules.is_manual(mode):
+            self.nav = replace(self.nav, sink=True)
 
     def _failsafe(self, now: float, reason: str, behaviour: Behaviour) -> None:
         if behaviour is Behaviour.HOVER and not self.position_ok:

@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tick-hz", type=_number(float, 1.0, 200.0, "Hz in [1, 200]"), default=25.0)
     p.add_argument("--gps-noise", type=_number(float, 0.0, 100.0, "metres in [0, 100]"),
                    default=0.0, help="standard deviation of horizontal GPS noise")
+    p.add_argument("--ekf-settle", type=_number(float, 0.0, 600.0, "seconds in [0, 600]"),
+                   default=None, help="seconds from start until the position estimate is "
+                   "usable (arming in GUIDED/OFFBOARD allowed); default: the personality's")
     p.add_argument("--stats", action="store_true", help="print a JSON summary line on exit")
     return p
 
@@ -123,7 +126,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ScenarioError as exc:
             parser.error(str(exc))
     config = FleetConfig(args.count, personality, args.origin, Layout(args.layout),
-                         args.spacing, args.seed, args.tick_hz, args.gps_noise)
+                         args.spacing, args.seed, args.tick_hz, args.gps_noise,
+                         ekf_settle_s=args.ekf_settle)
     server = MockServer(config, args.base_port, args.remote_base_port, scenario)
     try:
         asyncio.run(_serve(server, args.stats))

@@ -48,6 +48,7 @@ class FleetConfig:
     tick_hz: float = 25.0
     gps_noise_m: float = 0.0
     battery: BatterySpec = field(default_factory=BatterySpec)
+    ekf_settle_s: float | None = None  # boot -> position estimate usable (None: personality's)
 
     def __post_init__(self) -> None:
         if not 1 <= self.count <= MAX_VEHICLES:
@@ -56,6 +57,9 @@ class FleetConfig:
             raise ValueError(f"spacing must be a positive number of metres, got {self.spacing_m}")
         if not (0 < self.tick_hz <= 200):
             raise ValueError(f"tick rate must be in (0, 200] Hz, got {self.tick_hz}")
+        settle = self.ekf_settle_s
+        if settle is not None and not (0 <= settle <= 600):
+            raise ValueError(f"EKF settling time must be in [0, 600] s, got {settle}")
 
 
 def home_offsets(config: FleetConfig, rng: np.random.Generator) -> np.ndarray:
@@ -100,7 +104,7 @@ class FleetSim:
         homes = home_positions(config, rng)
         self.vehicles: list[SimVehicle] = []
         for i, home in enumerate(homes):
-            ap = Autopilot(i + 1, rules, home, now, config.battery)
+            ap = Autopilot(i + 1, rules, home, now, config.battery, config.ekf_settle_s)
             sched = TelemetrySchedule(rules.default_rates_hz, now, phase=i / config.count,
                                       max_hz=config.tick_hz)
             self.vehicles.append(SimVehicle(i, ap, sched, Encoder(i + 1), Decoder()))

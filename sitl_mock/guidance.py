@@ -59,6 +59,8 @@ class NavState:
     rtl_phase: RtlPhase = RtlPhase.CLIMB
     speed_h: float | None = None
     liftoff: bool = False
+    accel: Vec3 | None = None  # acceleration feed-forward that came with the velocity
+    sink: bool = False  # a failsafe chose a stick mode with no RC: sink at landing speed
 
 
 def enter(behaviour: Behaviour, kin: KinState, limits: GuidanceLimits,
@@ -77,7 +79,15 @@ def enter(behaviour: Behaviour, kin: KinState, limits: GuidanceLimits,
 
 
 def _hover(nav: NavState, kin: KinState, limits: GuidanceLimits) -> tuple[KinCommand, NavState]:
-    """Brake to a stop, then hold where stopped (or fly to ``nav.hold`` if one was given)."""
+    """Brake to a stop, then hold where stopped (or fly to ``nav.hold`` if one was given);
+    with ``sink``, hold the horizontal position and descend at landing speed."""
+    if nav.sink:
+        if nav.hold is None:
+            nav = replace(nav, hold=kin.pos)
+        assert nav.hold is not None
+        target = (nav.hold[0], nav.hold[1], _BELOW_GROUND_M)
+        return KinCommand(Motion.POSITION, pos=target, speed_h=limits.cruise_m_s,
+                          speed_down=limits.land_slow_m_s), nav
     if nav.hold is None:
         speed = math.sqrt(sum(v * v for v in kin.vel))
         if speed > _STOPPED_M_S and not kin.on_ground:
@@ -96,7 +106,7 @@ def _guided(nav: NavState, kin: KinState, limits: GuidanceLimits) -> tuple[KinCo
         nav = replace(nav, liftoff=False)  # a GUIDED takeoff is complete
     if nav.velocity is not None:
         return KinCommand(Motion.VELOCITY, vel=nav.velocity, yaw=nav.yaw,
-                          yaw_rate=nav.yaw_rate), nav
+                          yaw_rate=nav.yaw_rate, acc_ff=nav.accel or ZERO3), nav
     if nav.target is not None:
         speed = nav.speed_h if nav.speed_h is not None else math.inf
         up = limits.takeoff_up_m_s if nav.liftoff else math.inf

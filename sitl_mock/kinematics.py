@@ -9,6 +9,12 @@ Model (per step): desired velocity (velocity setpoint, or a position error throu
 braking-distance-limited P law) -> speed limits -> first-order lag (time constant ``tau``)
 -> acceleration limit -> integration. The ground is the plane ``down = 0``. Wind is an
 uncompensated drift added to the ground velocity while airborne.
+
+An airframe with ``vel_p > 0`` tracks horizontal velocity setpoints through a PI loop
+against linear drag instead of the lag, as PX4's multicopter velocity controller flies
+its SIH airframe (measured on ../shared/px4: a 5 m/s step reaches 3.4 m/s in 1.5 s, then
+creeps to ~4.5 m/s; a velocity turning at 0.33 rad/s is flown ~25% slow on a circle ~25%
+small). An acceleration feed-forward adds to either loop's output.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ class KinState:
     yaw_rate: float = 0.0
     on_ground: bool = True
     drift: Vec3 = ZERO3
+    vel_int: Vec3 = ZERO3  # integrator of the PI velocity loop (airframes with vel_p > 0)
 
     @property
     def ground_vel(self) -> Vec3:
@@ -69,6 +76,7 @@ class KinCommand:
     speed_h: float = math.inf
     speed_up: float = math.inf
     speed_down: float = math.inf
+    acc_ff: Vec3 = ZERO3  # acceleration feed-forward (velocity commands), m/s^2
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,6 +92,10 @@ class Airframe:
     pos_gain: float = 1.0
     max_yaw_rate: float = math.radians(90.0)
     liftoff_speed: float = 0.1
+    vel_p: float = 0.0  # > 0: horizontal velocity setpoints through a PI loop (1/s) ...
+    vel_i: float = 0.0  # ... its integral gain (1/s^2) ...
+    vel_i_max: float = 0.0  # ... integrator limit (m/s^2) ...
+    drag: float = 0.0  # ... against linear drag (1/s)
 
 
 DEFAULT_AIRFRAME = Airframe()
@@ -124,10 +136,12 @@ def _clamp_velocity(v: Vec3, cmd: KinCommand, frame: Airframe) -> Vec3:
     return (v[0] * k, v[1] * k, vd)
 
 
-def _track(v: Vec3, target: Vec3, dt: float, frame: Airframe) -> Vec3:
-    """First-order lag toward ``target``, then the acceleration limit."""
+def _track(v: Vec3, target: Vec3, dt: float, frame: Airframe, acc_ff: Vec3 = ZERO3) -> Vec3:
+    """First-order lag toward ``target`` (plus the feed-forward), then the acceleration
+    limit."""
     alpha = 1.0 - math.exp(-dt / frame.tau_s) if frame.tau_s > 0 else 1.0
-    dn, de, dd = ((target[0] - v[0]) * alpha, (target[1] - v[1]) * alpha,
+    dn, de, dd = ((target[0] - v[0]) * alpha + acc_ff[0] * dt,
+                  (target[1] - v[1]) * alpha + acc_ff[1] * dt,
                   (target[2] - v[2]) * alpha)
     dh = math.hypot(dn, de)
     max_dh = frame.accel_h * dt
@@ -136,6 +150,26 @@ def _track(v: Vec3, target: Vec3, dt: float, frame: Airframe) -> Vec3:
     max_dv = frame.accel_v * dt
     dd = max(-max_dv, min(max_dv, dd))
     return (v[0] + dn, v[1] + de, v[2] + dd)
+
+
+def _track_pi(state: KinState, target: Vec3, dt: float, frame: Airframe,
+              acc_ff: Vec3) -> tuple[Vec3, Vec3]:
+    """Horizontal PI velocity loop against drag (acceleration-limited, integrator clamped);
+    vertical as ``_track``. Returns (velocity, integrator)."""
+    v, integ = state.vel, state.vel_int
+    en, ee = target[0] - v[0], target[1] - v[1]
+    i_n, i_e = integ[0] + frame.vel_i * en * dt, integ[1] + frame.vel_i * ee * dt
+    i_norm = math.hypot(i_n, i_e)
+    if i_norm > frame.vel_i_max:
+        k = frame.vel_i_max / i_norm if i_norm > 0 else 0.0
+        i_n, i_e = i_n * k, i_e * k
+    an = frame.vel_p * en + i_n + acc_ff[0] - frame.drag * v[0]
+    ae = frame.vel_p * ee + i_e + acc_ff[1] - frame.drag * v[1]
+    a_norm = math.hypot(an, ae)
+    if a_norm > frame.accel_h:
+        an, ae = an * frame.accel_h / a_norm, ae * frame.accel_h / a_norm
+    vertical = _track(v, target, dt, frame)[2]
+    return (v[0] + an * dt, v[1] + ae * dt, vertical), (i_n, i_e, 0.0)
 
 
 def _yaw_step(state: KinState, cmd: KinCommand, dt: float, frame: Airframe) -> tuple[float, float]:
@@ -158,7 +192,7 @@ def _fall(state: KinState, dt: float, wind: Vec3) -> KinState:
 
 
 def _integrate(state: KinState, vel: Vec3, dt: float, wind: Vec3, yaw: float,
-               yaw_rate: float) -> KinState:
+               yaw_rate: float, vel_int: Vec3 = ZERO3) -> KinState:
     pn = state.pos[0] + 0.5 * (state.vel[0] + vel[0]) * dt + wind[0] * dt
     pe = state.pos[1] + 0.5 * (state.vel[1] + vel[1]) * dt + wind[1] * dt
     pd = state.pos[2] + 0.5 * (state.vel[2] + vel[2]) * dt + wind[2] * dt
@@ -166,7 +200,7 @@ def _integrate(state: KinState, vel: Vec3, dt: float, wind: Vec3, yaw: float,
            (vel[2] - state.vel[2]) / dt)
     if pd >= 0.0:  # touchdown: the ground stops everything
         return KinState((pn, pe, 0.0), ZERO3, ZERO3, yaw, 0.0, True, ZERO3)
-    return KinState((pn, pe, pd), vel, acc, yaw, yaw_rate, False, wind)
+    return KinState((pn, pe, pd), vel, acc, yaw, yaw_rate, False, wind, vel_int)
 
 
 def step(state: KinState, command: KinCommand, dt: float,
@@ -179,11 +213,15 @@ def step(state: KinState, command: KinCommand, dt: float,
             return KinState(state.pos, ZERO3, ZERO3, state.yaw, 0.0, True, ZERO3)
         return _fall(state, dt, wind)
     desired = _clamp_velocity(_desired_velocity(state, command, airframe), command, airframe)
-    vel = _track(state.vel, desired, dt, airframe)
+    vel_int = ZERO3
+    if airframe.vel_p > 0 and command.motion is Motion.VELOCITY:
+        vel, vel_int = _track_pi(state, desired, dt, airframe, command.acc_ff)
+    else:
+        vel = _track(state.vel, desired, dt, airframe, command.acc_ff)
     if state.on_ground and vel[2] > -airframe.liftoff_speed:
         return KinState(state.pos, ZERO3, ZERO3, state.yaw, 0.0, True, ZERO3)
     yaw, yaw_rate = _yaw_step(state, command, dt, airframe)
-    return _integrate(state, vel, dt, wind, yaw, yaw_rate)
+    return _integrate(state, vel, dt, wind, yaw, yaw_rate, vel_int)
 
 
 def gps_noise(rng: np.random.Generator, count: int, sigma_h_m: float,

@@ -29,6 +29,15 @@ CAPABILITIES = (
     | _F.MAV_PROTOCOL_CAPABILITY_MAVLINK2)  # plus the parameter encoding of each autopilot
 
 
+class ArmRefusal(Enum):
+    """Why the pre-arm checks fail (each personality words it as its firmware does)."""
+
+    MODE = "mode not armable"
+    POSITION = "no position estimate"
+    OFFBOARD_SIGNAL = "offboard signal lost"
+    BATTERY = "battery critical"
+
+
 class Outcome(Enum):
     """Domain result of a request; each personality maps it to a MAV_RESULT."""
 
@@ -75,6 +84,9 @@ class AutopilotRules(ABC):
     sends_position_without_gps: bool
     reverts_mode_on_disarm: bool  # PX4 returns to the last armable user mode on disarm
     needs_setpoint_stream: bool  # PX4 OFFBOARD entry needs setpoints already streaming
+    ekf_settle_s: float  # from boot until the EKF uses GPS (mock default, shorter than real)
+    checks_modes_disarmed: bool  # mode requirements apply on the ground too (PX4, not Copter)
+    ekf_ready_text: str  # what the autopilot says when its position estimate is usable
 
     def __init__(self) -> None:
         self.default_rates_hz = dict(DEFAULT_RATES_HZ)
@@ -121,6 +133,19 @@ class AutopilotRules(ABC):
     @abstractmethod
     def can_arm_in(self, custom_mode: int) -> bool:
         """May the vehicle be armed in this mode?"""
+
+    @abstractmethod
+    def arm_denied_text(self, reason: ArmRefusal) -> str:
+        """The STATUSTEXT of a refused arm, as the firmware words it."""
+
+    def offboard_loss_mode(self, params: ParamStore) -> int | None:
+        """custom_mode after offboard loss (PX4 COM_OBL_RC_ACT); None: no such failsafe."""
+        return None
+
+    def is_manual(self, custom_mode: int) -> bool:
+        """A stick mode a failsafe may choose, in which (the mock having no RC) the vehicle
+        sinks at landing speed until it lands, as real PX4 does (../shared/px4)."""
+        return False
 
     @abstractmethod
     def decode_set_mode(self, base_mode: float, p2: float, p3: float) -> ModeRequest:

@@ -44,6 +44,7 @@ class Setpoint:
     vel: Vec3 | None = None
     yaw: float | None = None
     yaw_rate: float | None = None
+    acc: Vec3 | None = None  # feed-forward with a velocity setpoint
 
 
 def for_me(ap: Autopilot, target_system: int, target_component: int) -> bool:
@@ -76,10 +77,21 @@ def _usage(mask: int) -> tuple[bool, bool, bool]:
             (mask & _ACC_IGNORE) != _ACC_IGNORE)
 
 
-def decode_local_setpoint(m: Message, kin: KinState) -> Setpoint | None:
-    """SET_POSITION_TARGET_LOCAL_NED -> Setpoint; None when unusable (frame, NaN, accel-only)."""
+def _all_nan(v: Vec3) -> bool:
+    return all(math.isnan(x) for x in v)
+
+
+def decode_local_setpoint(m: Message, kin: KinState, nan_is_unset: bool = False) -> Setpoint | None:
+    """SET_POSITION_TARGET_LOCAL_NED -> Setpoint; None when unusable (frame, NaN, accel-only).
+
+    ``nan_is_unset`` (PX4): a group given as NaN counts as not given (PX4 leaves it
+    uncontrolled; MAVSDK sends a NaN position with velocity and acceleration).
+    """
     frame, mask = m.coordinate_frame, m.type_mask
     use_pos, use_vel, use_acc = _usage(mask)
+    if nan_is_unset:
+        use_pos = use_pos and not _all_nan((m.x, m.y, m.z))
+        use_acc = use_acc and not _all_nan((m.afx, m.afy, m.afz))
     if frame not in _LOCAL_FRAMES or (use_acc and not (use_pos or use_vel)):
         return None
     body = frame in _BODY_FRAMES
@@ -98,10 +110,16 @@ def decode_local_setpoint(m: Message, kin: KinState) -> Setpoint | None:
         if not _finite3(v):
             return None
         vel = _rotate_yaw(v, kin.yaw) if body else v
+    acc = None
+    if vel is not None and use_acc and not mask & _T.POSITION_TARGET_TYPEMASK_FORCE_SET:
+        a = (m.afx, m.afy, m.afz)
+        if not _finite3(a):
+            return None
+        acc = _rotate_yaw(a, kin.yaw) if body else a
     yaw, rate = _yaw_fields(mask, m.yaw, m.yaw_rate, kin.yaw if body else None)
     if pos is None and vel is None and yaw is None and rate is None:
         return None
-    return Setpoint(pos, vel, yaw, rate)
+    return Setpoint(pos, vel, yaw, rate, acc)
 
 
 def decode_global_setpoint(m: Message, ap: Autopilot) -> Setpoint | None:
@@ -161,14 +179,15 @@ def _setpoint(ap: Autopilot, m: Message, now: float, sp: Setpoint | None) -> Rep
         ap.counters.setpoints_ignored += 1
         return []
     ap.note_setpoint(now, sp.vel)
-    ap.apply_setpoint(now, sp.pos, sp.vel, sp.yaw, sp.yaw_rate)
+    ap.apply_setpoint(now, sp.pos, sp.vel, sp.yaw, sp.yaw_rate, sp.acc)
     return []
 
 
 def _local_target(ap: Autopilot, sched: TelemetrySchedule, m: Message, now: float) -> Replies:
     if not for_me(ap, m.target_system, m.target_component):
         return []
-    return _setpoint(ap, m, now, decode_local_setpoint(m, ap.kin))
+    nan_is_unset = ap.rules.personality is Personality.PX4
+    return _setpoint(ap, m, now, decode_local_setpoint(m, ap.kin, nan_is_unset))
 
 
 def _global_target(ap: Autopilot, sched: TelemetrySchedule, m: Message, now: float) -> Replies:

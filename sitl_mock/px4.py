@@ -18,7 +18,14 @@ from sitl_mock.modes import (
     px4_split_custom_mode,
 )
 from sitl_mock.params import INT32, REAL32, ParamDef, ParamEncoding, ParamStore
-from sitl_mock.personality import CAPABILITIES, AutopilotRules, ModeRequest, Outcome, finite_int
+from sitl_mock.personality import (
+    CAPABILITIES,
+    ArmRefusal,
+    AutopilotRules,
+    ModeRequest,
+    Outcome,
+    finite_int,
+)
 
 _F = mavlink
 _MANUAL = _F.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | _F.MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -43,6 +50,9 @@ class Px4Rules(AutopilotRules):
     sends_position_without_gps = False  # no GLOBAL_POSITION_INT without a valid estimate
     reverts_mode_on_disarm = True
     needs_setpoint_stream = True
+    ekf_settle_s = 3.0  # real SIH: ready to arm ~5 s after start
+    checks_modes_disarmed = True
+    ekf_ready_text = "EKF2: global position valid"
 
     _HOLD = _px4(Px4MainMode.AUTO, Px4SubMode.LOITER)
     _BEHAVIOUR: ClassVar[dict[int, Behaviour]] = {
@@ -80,6 +90,10 @@ class Px4Rules(AutopilotRules):
             ParamDef("MPC_XY_VEL_MAX", REAL32, 12.0), ParamDef("MPC_XY_CRUISE", REAL32, 5.0),
             ParamDef("MPC_Z_VEL_MAX_UP", REAL32, 3.0), ParamDef("MPC_Z_VEL_MAX_DN", REAL32, 1.5),
             ParamDef("MPC_TKO_SPEED", REAL32, 1.5), ParamDef("MPC_LAND_SPEED", REAL32, 0.7),
+            ParamDef("MPC_XY_VEL_P_ACC", REAL32, 1.8), ParamDef("MPC_XY_VEL_I_ACC", REAL32, 0.4),
+            # SIH's linear drag per kg (SIH_MASS 1 kg), 1/s: SIH's own default is 1.0; the
+            # mock has no attitude dynamics and 1.2 stands in for their lag too (fitted)
+            ParamDef("SIH_KDV", REAL32, 1.2),
             ParamDef("MPC_LAND_ALT1", REAL32, 10.0), ParamDef("RTL_RETURN_ALT", REAL32, 60.0),
             ParamDef("COM_OF_LOSS_T", REAL32, 1.0), ParamDef("COM_OBL_RC_ACT", INT32, 0),
             ParamDef("COM_DISARM_LAND", REAL32, 2.0), ParamDef("COM_DISARM_PRFLT", REAL32, 10.0),
@@ -87,6 +101,27 @@ class Px4Rules(AutopilotRules):
             ParamDef("BAT_CRIT_THR", REAL32, 0.07), ParamDef("BAT_EMERGEN_THR", REAL32, 0.05),
             ParamDef("BAT1_CAPACITY", REAL32, 5000.0), ParamDef("BAT1_N_CELLS", INT32, 4),
         ]
+
+    # COM_OBL_RC_ACT: 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, 6 Terminate,
+    # 7 Disarm (the mock lands for the last two: it has no free fall to terminate into)
+    _OFFBOARD_LOSS: ClassVar[dict[int, int]] = {
+        0: _px4(Px4MainMode.POSCTL), 1: _px4(Px4MainMode.ALTCTL), 2: _px4(Px4MainMode.MANUAL),
+        3: _px4(Px4MainMode.AUTO, Px4SubMode.RTL), 4: _px4(Px4MainMode.AUTO, Px4SubMode.LAND),
+        5: _HOLD, 6: _px4(Px4MainMode.AUTO, Px4SubMode.LAND),
+        7: _px4(Px4MainMode.AUTO, Px4SubMode.LAND),
+    }
+    _MANUAL_MODES = frozenset({_px4(Px4MainMode.MANUAL), _px4(Px4MainMode.ALTCTL),
+                               _px4(Px4MainMode.POSCTL), _px4(Px4MainMode.ACRO),
+                               _px4(Px4MainMode.STABILIZED)})
+
+    def offboard_loss_mode(self, params: ParamStore) -> int | None:
+        return self._OFFBOARD_LOSS.get(int(params.get("COM_OBL_RC_ACT")), _px4(Px4MainMode.POSCTL))
+
+    def is_manual(self, custom_mode: int) -> bool:
+        return custom_mode in self._MANUAL_MODES
+
+    def arm_denied_text(self, reason: ArmRefusal) -> str:
+        return f"Arming denied: {reason.value}"
 
     def behaviour(self, custom_mode: int) -> Behaviour | None:
         return self._BEHAVIOUR.get(custom_mode)
@@ -152,10 +187,18 @@ class Px4Rules(AutopilotRules):
             land_slow_below_m=params.get("MPC_LAND_ALT1"),
             rtl_alt_m=params.get("RTL_RETURN_ALT"), setpoint_liftoff=True)
 
+    # The integrator authority that, with SIH_KDV, reproduces real PX4 flying SIH on
+    # velocity setpoints (../shared/px4, measured): a 5 m/s step at 3.4 m/s after 1.5 s and
+    # ~4.5 m/s after 10 s; a 4.95 m/s velocity turning at 0.33 rad/s flown at 3.6-3.7 m/s
+    # on a 9-11 m circle instead of 15 m (tests/sitl_mock/test_mock_realism.py)
+    _VEL_I_MAX = 4.5
+
     def airframe(self, params: ParamStore) -> Airframe:
         return Airframe(max_speed_h=params.get("MPC_XY_VEL_MAX"),
                         max_speed_up=params.get("MPC_Z_VEL_MAX_UP"),
-                        max_speed_down=params.get("MPC_Z_VEL_MAX_DN"))
+                        max_speed_down=params.get("MPC_Z_VEL_MAX_DN"),
+                        vel_p=params.get("MPC_XY_VEL_P_ACC"), vel_i=params.get("MPC_XY_VEL_I_ACC"),
+                        vel_i_max=self._VEL_I_MAX, drag=params.get("SIH_KDV"))
 
     def guided_velocity_timeout(self, params: ParamStore) -> float | None:
         return None

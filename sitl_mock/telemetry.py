@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl_mock.autopilot import Autopilot
 from sitl_mock.guidance import RtlPhase
 from sitl_mock.kinematics import GRAVITY_M_S2
-from sitl_mock.modes import Behaviour
+from sitl_mock.modes import Behaviour, Personality
 
 Message = mavlink.MAVLink_message
 Builder = Callable[[Autopilot, float], Message | None]
@@ -58,11 +58,11 @@ def heartbeat(ap: Autopilot, now: float) -> Message:
 def sys_status(ap: Autopilot, now: float) -> Message:
     """SYS_STATUS with sensor present/enabled/health bits (GPS and PREARM_CHECK live)."""
     health = _SENSORS
-    if not ap.position_ok:
+    if not ap.gps_ok:
         health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
     if ap.battery.failed:
         health &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
-    if ap.prearm_failure() is not None:
+    if ap.prearm_failure(now) is not None:
         health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
     enabled = _SENSORS if ap.armed else _SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     return mavlink.MAVLink_sys_status_message(
@@ -73,7 +73,7 @@ def sys_status(ap: Autopilot, now: float) -> Message:
 def gps_raw_int(ap: Autopilot, now: float) -> Message:
     """GPS_RAW_INT: 3D fix with 12 satellites, or no fix under the GPS-loss fault."""
     usec = int((now - ap.boot_time) * 1e6)
-    if not ap.position_ok:
+    if not ap.gps_ok:
         return mavlink.MAVLink_gps_raw_int_message(
             usec, mavlink.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, _UINT16_MAX, _UINT16_MAX, 0,
             _UINT16_MAX, 0)
@@ -154,6 +154,25 @@ def extended_sys_state(ap: Autopilot, now: float) -> Message:
     return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
 
 
+# EKF_STATUS_REPORT flags as ArduCopter SITL reports them (measured on ../shared/sitl):
+# before the EKF uses GPS attitude, velocities, vertical position and constant-position
+# mode (0x00a7); after, absolute and relative horizontal position too (0x033f)
+_EKF_SETTLING = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_VELOCITY_VERT
+                 | mavlink.EKF_POS_VERT_ABS | mavlink.EKF_CONST_POS_MODE)
+_EKF_USING_GPS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_VELOCITY_VERT
+                  | mavlink.EKF_POS_HORIZ_REL | mavlink.EKF_POS_HORIZ_ABS
+                  | mavlink.EKF_POS_VERT_ABS | mavlink.EKF_PRED_POS_HORIZ_REL
+                  | mavlink.EKF_PRED_POS_HORIZ_ABS)
+
+
+def ekf_status_report(ap: Autopilot, now: float) -> Message | None:
+    """EKF_STATUS_REPORT (ArduPilot only): whether the position estimate is usable."""
+    if ap.rules.personality is not Personality.ARDUCOPTER:
+        return None
+    flags = _EKF_USING_GPS if ap.position_ok else _EKF_SETTLING
+    return mavlink.MAVLink_ekf_status_report_message(flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0)
+
+
 def home_position(ap: Autopilot, now: float) -> Message:
     """HOME_POSITION (geodetic and in the vehicle's local frame)."""
     n, e, d = ap.home_ned
@@ -186,6 +205,7 @@ BUILDERS: dict[int, Builder] = {
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: home_position,
+    mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: ekf_status_report,
     mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
 }
 

@@ -414,8 +414,9 @@ def analyze(recording, events_file, events_model, seed, plot, as_json, config_pa
             t0 = rec.header.started
             start, duration = flight.flight_window(rec, t0)
             events = flight.events_for(
-                load(config_path, ()), EventModel(events_model), seed, start, max(duration, 1.0)
-            )
+                load(config_path, ()), EventModel(events_model), seed, start,
+                max(duration, 1.0), field=rec.header.field,
+            )  # fmt: skip
         result = flight.analyze(rec, events, t0=t0)
     except ValueError as err:
         raise UserError(str(err)) from None
@@ -435,15 +436,25 @@ def analyze(recording, events_file, events_model, seed, plot, as_json, config_pa
                     "drones": len(result.drones),
                     "duration_s": result.duration,
                     "counts": result.counts,
+                    "in_field": result.in_field if math.isfinite(result.in_field) else None,
                     "plot": str(plot) if plot else None,
                 }
             )
         )
     else:
+        c = result.counts
         click.echo(
             f"EDR {result.edr:.4f}, delivered EDR {result.delivered_edr:.4f} "
-            f"({len(result.drones)} drones, {result.duration:.0f} s)"
+            f"({c['detected']} of {c['counted']} events seen; {len(result.drones)} drones, "
+            f"{result.duration:.0f} s, {result.in_field:.0%} of their samples in the field)"
         )
+        if not result.in_field >= 0.5:
+            x0, y0, x1, y1 = result.header.field
+            click.echo(
+                f"note: the drones flew mostly outside the recorded field ({x0:g},{y0:g})-"
+                f"({x1:g},{y1:g}) m, where the events are: check fleet.origin and the homes",
+                err=True,
+            )
 
 
 from swarmctl.gcs.cli import gcs  # noqa: E402 - registered last, imports the fleet stack

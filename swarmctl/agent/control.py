@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from swarmctl.core.forces import cohesion_value, coincident_direction
+from swarmctl.core.forces import circle_step_length, cohesion_value, coincident_direction
 from swarmctl.core.params import FieldBox, VFParams
 from swarmctl.core.step import node_step
 from swarmctl.gossip.messages import Flag, NodeState, Role
@@ -150,6 +150,44 @@ def warm_up(params: VFParams, box: FieldBox, r_comm: float) -> None:
     for is_root in (True, False):
         own = Own(0, 0, is_root, (cx, cy), (cx, cy))
         force_update(own, [other], RootView((cx, cy), (cx + 5.0, cy)), 0.0, params, box, r_comm)
+
+
+class Orbit(NamedTuple):
+    """A drone's place on its locked-phase circle now, and how that place moves."""
+
+    point: Vec2  # m, swarm frame
+    velocity: Vec2  # m/s: the centre's drift plus the orbit's tangential speed
+    accel: Vec2  # m/s^2: the centripetal acceleration (feed-forward)
+
+
+def orbit_reference(
+    centre: Vec2, centre_velocity: Vec2, since_s: float, t: float, params: VFParams
+) -> Orbit:
+    """Where the simulator's node sits at shared-clock time ``t``: on its circle at the
+    locked angle omega * t (``circle_force`` aims one step ahead of it), around the centre
+    ``centre`` of ``since_s`` seconds ago drifting at ``centre_velocity`` (the period's
+    formation and cohesion step). Continuous in t, where the VF velocity is one chord per
+    period: a drone tracking it flies the circle, not the polygon, and can be corrected
+    for its own lag."""
+    omega = circle_step_length(params) / (params.r_circle * params.dt)
+    theta = omega * t
+    c, s, r = math.cos(theta), math.sin(theta), params.r_circle
+    cx = centre[0] + centre_velocity[0] * since_s
+    cy = centre[1] + centre_velocity[1] * since_s
+    return Orbit(
+        point=(cx + r * c, cy + r * s),
+        velocity=(centre_velocity[0] - r * omega * s, centre_velocity[1] + r * omega * c),
+        accel=(-r * omega * omega * c, -r * omega * omega * s),
+    )
+
+
+def tracking_velocity(pos: Vec2, orbit: Orbit, gain: float) -> Vec2:
+    """The orbit's velocity plus ``gain`` (1/s) times the position error: what keeps a
+    drone whose velocity loop lags (or runs slow against drag) on its circle."""
+    return (
+        orbit.velocity[0] + gain * (orbit.point[0] - pos[0]),
+        orbit.velocity[1] + gain * (orbit.point[1] - pos[1]),
+    )
 
 
 def separation_velocity(

@@ -18,7 +18,14 @@ from typing import TYPE_CHECKING
 from swarmctl.agent.control import role_of
 from swarmctl.agent.phases import AIRBORNE, VF_PHASES, Phase
 from swarmctl.gossip.messages import Ack, Action, Command
-from swarmctl.vehicle.types import FlightMode, LandedState, NotReady, Telemetry, VehicleError
+from swarmctl.vehicle.types import (
+    CommandDenied,
+    FlightMode,
+    LandedState,
+    NotReady,
+    Telemetry,
+    VehicleError,
+)
 
 if TYPE_CHECKING:
     from swarmctl.agent.runtime import Agent
@@ -71,6 +78,7 @@ async def connect(agent: Agent) -> None:
                 await asyncio.wait_for(agent.link.close(), BEST_EFFORT_S)
             agent.reopen_link()  # a link that failed to connect is not reused
             await asyncio.sleep(s.reconnect_s)
+    await check_autopilot_failsafe(agent)
     while True:
         try:
             await agent.link.wait_ready(s.ready_timeout_s)
@@ -79,7 +87,7 @@ async def connect(agent: Agent) -> None:
             agent.event("vehicle not ready", once_per="ready", error=str(err))
             await asyncio.sleep(s.reconnect_s)
     agent.gossip.set_present(True)
-    tel = agent.link.latest
+    tel = await known_mode(agent)
     phase = vehicle_phase(tel) if tel is not None else Phase.ON_GROUND
     if phase is None:
         agent.event("vehicle already airborne: rejoining")
@@ -88,18 +96,68 @@ async def connect(agent: Agent) -> None:
         agent.set_phase(phase)
 
 
+async def known_mode(agent: Agent, timeout_s: float = 5.0) -> Telemetry | None:
+    """The newest snapshot once it carries the vehicle's mode (a rejoin decides on it: an
+    unknown mode must not be taken for a pilot's), or the newest at the deadline."""
+    deadline = agent.mono() + timeout_s
+    while agent.mono() < deadline:
+        tel = agent.link.latest
+        if tel is not None and tel.mode is not FlightMode.UNKNOWN:
+            return tel
+        await asyncio.sleep(0.1)
+    return agent.link.latest
+
+
+async def check_autopilot_failsafe(agent: Agent) -> None:
+    """Set (or only read, with ``link.autopilot_failsafe: verify``) the autopilot's own
+    timeouts that stop the drone when this agent dies; say loudly what is not as wanted."""
+    apply = agent.config.link.autopilot_failsafe == "set"
+    try:
+        checks = await agent.link.ensure_failsafe(apply)
+    except VehicleError as err:
+        agent.warn("autopilot failsafe not checked", error=str(err))
+        return
+    bad = [c.describe() for c in checks if not c.ok]
+    if bad:
+        agent.warn(
+            "autopilot failsafe NOT as this agent needs it: a dead agent may leave the drone"
+            " flying its last setpoint", problems="; ".join(bad),
+        )  # fmt: skip
+    elif checks:
+        agent.event("autopilot failsafe", params=", ".join(c.describe() for c in checks))
+
+
+async def arm_with_retries(agent: Agent) -> None:
+    """Arm, retrying a refusal (an EKF still settling, "Arm: Need Position Estimate") every
+    ``reconnect_s`` for ``arm_timeout_s``; then the last refusal, with its reason."""
+    deadline = agent.mono() + agent.settings.arm_timeout_s
+    while True:
+        try:
+            await agent.link.arm()
+            return
+        except CommandDenied as refused:
+            if agent.mono() + agent.settings.reconnect_s > deadline:
+                waited = agent.settings.arm_timeout_s
+                raise Refused(f"arming refused for {waited:g} s: {refused}") from None
+            agent.event("arming refused: trying again", once_per="arm", reason=str(refused))
+            await asyncio.sleep(agent.settings.reconnect_s)
+
+
 async def takeoff(agent: Agent) -> None:
+    """Arm (retried while refused) and climb to the drone's layer, then join. Only a drone
+    that left the ground counts as taken off (``took_off``): a refused arm leaves it
+    waiting on the ground, and ``auto_takeoff`` tries again."""
     if agent.gossip.duplicate_id:
         raise Refused(f"another node announces id {agent.node_id}: not taking off")
-    agent.took_off = True
     agent.set_phase(Phase.TAKING_OFF)
     link = agent.link
     try:
-        await link.arm()
+        await arm_with_retries(agent)
         await link.takeoff(agent.settings.layer_altitude(agent.node_id))
     except BaseException as err:
         tel = link.latest
         if tel is not None and is_airborne(tel):
+            agent.took_off = True
             agent.hold_reason = "takeoff failed"
             agent.set_phase(Phase.HOLDING)
             if not isinstance(err, asyncio.CancelledError):
@@ -111,6 +169,7 @@ async def takeoff(agent: Agent) -> None:
                 with contextlib.suppress(Exception):  # do not leave it armed on the ground
                     await asyncio.wait_for(link.disarm(), BEST_EFFORT_S)
         raise
+    agent.took_off = True
     await resume(agent)
 
 
@@ -168,26 +227,38 @@ def is_airborne(tel: Telemetry) -> bool:
     return tel.landed is not LandedState.ON_GROUND
 
 
+def chosen_by_failsafe(tel: Telemetry) -> bool:
+    """The autopilot's failsafe, not a pilot, put the vehicle in this hold or stick mode:
+    the autopilot says a failsafe acts (PX4: system status CRITICAL), or it is a stick mode
+    with no transmitter heard (PX4's offboard-loss Position mode with COM_OBL_RC_ACT=0 and
+    no RC: nobody is flying it, and it sinks)."""
+    if tel.mode not in (FlightMode.HOLD, FlightMode.MANUAL):
+        return False
+    return tel.failsafe or (tel.mode is FlightMode.MANUAL and tel.rc_link is False)
+
+
 def vehicle_phase(tel: Telemetry) -> Phase | None:
     """What a (re)connected vehicle is doing, as a phase; None: take control back (it is
-    in GUIDED/OFFBOARD or in a hold, the agent's or the autopilot's failsafe's). A pilot
-    mode, or an RTL or landing the autopilot chose, is left alone."""
+    in GUIDED/OFFBOARD or in a hold, the agent's or the autopilot's failsafe's, or in a
+    stick mode a failsafe chose). A pilot's mode, or an RTL or landing the autopilot
+    chose, is left alone."""
     if not is_airborne(tel):
         return Phase.ON_GROUND
-    if tel.mode in (FlightMode.GUIDED, FlightMode.HOLD):
+    if tel.mode in (FlightMode.GUIDED, FlightMode.HOLD) or chosen_by_failsafe(tel):
         return None
     return {FlightMode.RTL: Phase.RETURNING, FlightMode.LAND: Phase.LANDING}.get(
         tel.mode, Phase.PILOT
     )
 
 
-def adopt_vehicle_state(agent: Agent) -> None:
-    """After the link came back: rejoin, or follow what the vehicle does."""
+def adopt_vehicle_state(agent: Agent, reason: str = "link restored") -> None:
+    """After the link came back (or a failsafe of the autopilot took the vehicle from a
+    live agent): rejoin, or follow what the vehicle does."""
     tel = agent.link.latest
     phase = vehicle_phase(tel) if tel is not None else Phase.ON_GROUND
     if phase is None:
         agent.set_phase(Phase.HOLDING)
-        agent.hold_reason = "link restored"
+        agent.hold_reason = reason
         start(agent, resume)
     else:
         agent.set_phase(phase)

@@ -27,12 +27,15 @@ from swarmctl.agent.control import (
     climb_rate,
     force_update,
     in_network,
+    orbit_reference,
     role_of,
     safe_velocity,
+    tracking_velocity,
 )
 from swarmctl.agent.membership import Membership
 from swarmctl.agent.phases import AIRBORNE, VF_PHASES, LoopStats, Phase
 from swarmctl.config import Config
+from swarmctl.geo import Enu
 from swarmctl.gossip.messages import Ack, Command, ControlTrace, Flag, NodeState
 from swarmctl.gossip.node import GossipNode
 from swarmctl.vehicle.link import VehicleLink
@@ -40,6 +43,8 @@ from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
 
 _log = logging.getLogger(__name__)
 LOG_EVERY_S = 10.0
+# holds the agent entered on its way (back) into velocity control: retried until it is in
+REJOIN_HOLDS = frozenset({"takeoff failed", "link restored", "autopilot failsafe"})
 
 
 class Agent:
@@ -74,6 +79,9 @@ class Agent:
         self.errors = 0
         self._vf_velocity: Vec2 = (0.0, 0.0)
         self._vf_at = -math.inf  # monotonic time of the last force update
+        # the period's orbit: (shared-clock time of the update, centre then, its velocity);
+        # None when the setpoint is the VF velocity itself (free phase, orbit_gain 0)
+        self._orbit: tuple[float, Vec2, Vec2] | None = None
         self._separation: Vec2 = (0.0, 0.0)
         self._setpoint: Vec2 = (0.0, 0.0)
         self.heard_at = clock()  # last time it heard a neighbour or its root
@@ -180,6 +188,12 @@ class Agent:
         if m.is_root:
             m.reached(upd.centre)
         self._vf_velocity, self._vf_at = upd.velocity, self._mono()
+        p = self.params
+        if p.phase_locked and p.r_circle > 0 and self.settings.orbit_gain > 0:
+            drift = ((upd.centre[0] - centre[0]) / p.dt, (upd.centre[1] - centre[1]) / p.dt)
+            self._orbit = (now, centre, drift)
+        else:
+            self._orbit = None
         self.stats.updates += 1
         self.safety_tick()
         self.gossip.publish_trace(
@@ -201,9 +215,13 @@ class Agent:
             self.link.set_velocity_enu(0.0, 0.0, 0.0)
             return
         s, dt = self.settings, self.params.dt
+        mono = self._mono()
         pos = (tel.position.east_m, tel.position.north_m)
-        fresh = self._mono() - self._vf_at <= 1.5 * dt
-        vf = self._vf_velocity if self.phase is Phase.MONITORING and fresh else (0.0, 0.0)
+        fresh = mono - self._vf_at <= 1.5 * dt
+        vf: Vec2 = (0.0, 0.0)
+        accel: Enu | None = None
+        if self.phase is Phase.MONITORING and fresh:
+            vf, accel = self._orbit_setpoint(tel, mono, self._vf_velocity)
         setpoint, self._separation = safe_velocity(
             self.node_id, pos, vf, self.gossip.neighbours(), self.box, self.params.s_max,
             s.min_separation_m, s.separation_gain, dt,
@@ -213,7 +231,24 @@ class Agent:
             tel.altitude_rel_m, s.layer_altitude(self.node_id), s.vertical_gain,
             self.config.link.max_climb_m_s,
         )  # fmt: skip
-        self.link.set_velocity_enu(setpoint[0], setpoint[1], up)
+        self.link.set_velocity_enu(setpoint[0], setpoint[1], up, accel)
+
+    def _orbit_setpoint(self, tel: Telemetry, mono: float, vf: Vec2) -> tuple[Vec2, Enu | None]:
+        """The VF velocity as orbit tracking (see ``control.orbit_reference``): the circle
+        point of now, its velocity, the position error times ``orbit_gain`` and the
+        centripetal feed-forward. The position is brought forward by the telemetry's age."""
+        if self._orbit is None:
+            return vf, None
+        since, centre, drift = self._orbit
+        now = self._clock()
+        ref = orbit_reference(centre, drift, now - since, now, self.params)
+        age = max(0.0, mono - tel.time_s)
+        pos = (tel.position.east_m + tel.velocity.east_m * age,
+               tel.position.north_m + tel.velocity.north_m * age)  # fmt: skip
+        velocity = tracking_velocity(pos, ref, self.settings.orbit_gain)
+        if math.dist(pos, ref.point) > self.params.r_circle / 2:
+            return velocity, None  # still closing in: the orbit's curvature is not ours yet
+        return velocity, Enu(ref.accel[0], ref.accel[1], 0.0)
 
     # --- publishing --------------------------------------------------------------------
     def state(self, tel: Telemetry, now: float, fresh: bool) -> NodeState:
@@ -262,7 +297,7 @@ class Agent:
                 ops.start(self, ops.connect)
             return
         if self.phase is Phase.ON_GROUND and self.settings.auto_takeoff and not self.took_off:
-            if not busy:
+            if not busy and mono >= self.retry_at:  # a refused takeoff: again after a pause
                 ops.start(self, ops.takeoff)
             return
         if self.phase is not Phase.LINK_LOST and not self.link.healthy:
@@ -274,19 +309,28 @@ class Agent:
         tel = self.telemetry()
         if tel is None or busy:
             return
-        if self._taken_over(tel):
-            self.set_phase(Phase.PILOT)  # someone else flies it now: never fight them
-            self.event("control lost: hands off until resume", mode=tel.mode.value)
-            return
         if self.phase in AIRBORNE and tel.landed is LandedState.ON_GROUND and not tel.armed:
+            # before the take-over check: PX4 goes back to OFFBOARD on disarm, which is a
+            # landing, not a pilot
             self.set_phase(Phase.ON_GROUND)
             self.leaving = self.leaving and self.battery_low(tel)
+            return
+        if self._taken_over(tel):
+            if ops.chosen_by_failsafe(tel) and self.phase in VF_PHASES:
+                # the autopilot's offboard-loss failsafe (this agent stalled), not a pilot
+                self.event("autopilot failsafe took the vehicle: taking it back",
+                           mode=tel.mode.value)  # fmt: skip
+                ops.adopt_vehicle_state(self, reason="autopilot failsafe")
+                return
+            self.set_phase(Phase.PILOT)  # someone else flies it now: never fight them
+            self.event("control lost: hands off until resume", mode=tel.mode.value)
             return
         if mono < self.retry_at:
             return
         heard = self.hear(now)
         self._check_battery(tel, now)
         self._check_isolation(now)
+        self._check_unfinished_rejoin()
         self._check_root(now, heard)
 
     def _taken_over(self, tel: Telemetry) -> bool:
@@ -328,6 +372,15 @@ class Agent:
             elif now - (self.held_isolated_at or now) > s.rtl_timeout_s:
                 self.event("still isolated: returning to launch")
                 ops.start(self, ops.rtl)
+
+    def _check_unfinished_rejoin(self) -> None:
+        """A hold on the way into velocity control (a takeoff whose OFFBOARD/GUIDED entry
+        failed, a rejoin after a link loss or an autopilot failsafe) is retried, paced by
+        ``retry_at``: the drone hovers meanwhile. A commanded or isolated hold is not."""
+        if self.phase is Phase.HOLDING and self.hold_reason in REJOIN_HOLDS:
+            self.event("entering velocity control again", once_per="rejoin",
+                       reason=self.hold_reason)  # fmt: skip
+            ops.start(self, ops.resume)
 
     def _check_root(self, now: float, heard: list[NodeState]) -> None:
         m, s = self.membership, self.settings
@@ -394,14 +447,21 @@ class Agent:
     def mono(self) -> float:
         return self._mono()
 
-    def event(self, what: str, once_per: str | None = None, **fields: object) -> None:
+    def warn(self, what: str, **fields: object) -> None:
+        """A structured warning: something the operator must see."""
+        self.event(what, level=logging.WARNING, **fields)
+
+    def event(
+        self, what: str, once_per: str | None = None, level: int = logging.INFO, **fields: object
+    ) -> None:
         """A structured log line; with ``once_per``, at most one per LOG_EVERY_S."""
         if once_per is not None:
             now = self._mono()
             if now - self._last_log.get(once_per, -math.inf) < LOG_EVERY_S:
                 return
             self._last_log[once_per] = now
-        _log.info(
+        _log.log(
+            level,
             "node %d: %s%s", self.node_id, what,
             "".join(f" {k}={v}" for k, v in fields.items()),
             extra={"node": self.node_id, "event": what, "fields": fields},

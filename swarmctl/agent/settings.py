@@ -61,6 +61,12 @@ class AgentSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     reconnect_s: Positive = 2.0  # pause between attempts to reach a silent vehicle
     telemetry_timeout_s: Positive = 1.0  # a position older than this is no position
     link_release_s: Positive = 10.0  # vehicle silent this long: close the link, reconnect
+    arm_timeout_s: Positive = 60.0  # a takeoff retries a refused arm (EKF settling) this long
+    # orbit tracking (locked circle phase): the setpoint follows the circle point of the
+    # shared clock with this gain on the position error (1/s) plus the orbit's velocity and
+    # centripetal acceleration, so a lagging velocity loop (PX4) still flies R_circle at
+    # the orbit speed; 0 streams the VF velocity of each period unchanged
+    orbit_gain: NonNegative = 0.6
 
     def layer_altitude(self, node_id: int) -> float:
         return self.altitude_m + (node_id % self.layers) * self.layer_step_m

@@ -180,19 +180,43 @@ def load_events(path: str | Path) -> tuple[EventSet, float | None]:
 
 
 def events_for(
-    config: Config, model: EventModel, seed: int, start: float, duration: float
+    config: Config,
+    model: EventModel,
+    seed: int,
+    start: float,
+    duration: float,
+    field: tuple[float, float, float, float] | None = None,
 ) -> EventSet:
     """The simulator's events of ``seed`` (its event stream, its draw order) over a
     ``duration``-long flight, shifted to open at ``start`` s after the analysis t0
-    (``flight_window`` gives both)."""
+    (``flight_window`` gives both), in ``field`` (x_min, y_min, x_max, y_max; the
+    recording's own, from its header) or else the config's."""
     if not duration > 0:
         raise ValueError(f"flight duration must be positive, got {duration}")
     if abs(start) > 1e6:
         raise ValueError(f"start {start:g} looks like a wall time; pass seconds after t0")
-    cfg = config.with_overrides({"sim.duration_s": float(duration)})
+    overrides: dict[str, object] = {"sim.duration_s": float(duration)}
+    x0 = y0 = 0.0
+    if field is not None:
+        x0, y0, x1, y1 = field
+        overrides |= {"field.x_size_m": x1 - x0, "field.y_size_m": y1 - y0}
+    cfg = config.with_overrides(overrides)
     _, rng, _ = seed_streams(seed)
     ev = make_events(cfg, EventModel(model), rng)
-    return ev._replace(start=ev.start + start)
+    return ev._replace(start=ev.start + start, origin=ev.origin + np.array([x0, y0]))
+
+
+def inside_field(tracks: FlightTracks, field: tuple[float, float, float, float]) -> float:
+    """Share of the drones' present samples that lie inside ``field`` (NaN if none): a
+    flight outside the field it is scored on cannot see its events."""
+    x0, y0, x1, y1 = field
+    p = tracks.pos.reshape(-1, 2)
+    present = np.isfinite(p).all(axis=1)
+    if not present.any():
+        return math.nan
+    p = p[present]
+    inside = (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+    return float(inside.mean())
 
 
 # --- analysis --------------------------------------------------------------------------
@@ -209,6 +233,7 @@ class FlightAnalysis:
     duration: float  # last grid time - first (s)
     drones: list[int]
     counts: dict[str, int]
+    in_field: float  # share of the drones' samples inside the recorded field
 
     def to_dict(self) -> dict[str, object]:
         """The JSON form (NaN as null)."""
@@ -225,6 +250,7 @@ class FlightAnalysis:
             "edr": num(self.edr),
             "delivered_edr": num(self.delivered_edr),
             "counts": self.counts,
+            "in_field": num(self.in_field),
             "events": [
                 {
                     "start": float(ev.start[e]),
@@ -272,6 +298,7 @@ def analyze(
         duration=float(tr.times[-1] - tr.times[0]),
         drones=[int(i) for i in tr.ids],
         counts=counts,
+        in_field=inside_field(tr, recording.header.field),
     )
 
 

@@ -55,11 +55,14 @@ class Context:
         """Open a ground station, let it hear the swarm, run ``job(station)``, close.
         ``before_start(node)`` runs before the node subscribes (a recorder misses nothing)."""
         from swarmctl.agent.launch import LaunchError, ZenohOptions, fleet_key
-        from swarmctl.gcs.station import CommandFailed, GroundStation
+        from swarmctl.gcs.station import CommandFailed, GroundStation, warm_up
         from swarmctl.gossip.node import GossipNode
 
         async def main() -> T:
             key = fleet_key(self.config)
+            # the view's kernels load (or compile) before the session opens: on the loop
+            # they would block it for ~1 s, and the first view would show states that old
+            warm_up(self.config.uav.comm_range_m)
             connect = self.connect or (() if self.zenoh_file else (DEFAULT_ROUTER,))
             zenoh = ZenohOptions(self.zenoh_file, self.mode, connect)
             node = GossipNode(await zenoh.open(), self.config.gossip, key, None)

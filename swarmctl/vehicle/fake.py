@@ -1,12 +1,15 @@
 """An in-memory vehicle behind the ``VehicleLink`` interface, for unit tests of its users.
 
 ``fake:`` or ``fake:home=E,N&deny=arm,takeoff&silent=1&manual=1&battery=0.2``: home in
-the swarm frame (metres), operations to refuse (CommandDenied), ``silent`` for a vehicle
+the swarm frame (metres), operations to refuse (CommandDenied; ``arm_refusals=N`` refuses
+only the first N arms, as an autopilot whose EKF has not settled), ``silent`` for a vehicle
 that never sends a heartbeat (NoHeartbeat), ``manual`` for a vehicle that only moves when
 the test calls ``step(dt_s)`` (otherwise its own task steps it in real time after
 ``connect``), and the battery it reports (0..1, default 1; the ``battery`` attribute
-changes it later). It flies the guarded setpoint exactly (no lag) and climbs at
-max_climb_m_s. ``cut(True)`` silences it as a lost radio would: not ``healthy``, not
+changes it later). ``failsafe=unset`` reports the autopilot failsafe parameters as not
+set (and refuses to set them); ``px4=1`` returns to GUIDED (OFFBOARD) on disarm, as PX4
+does after a landing. The ``failsafe`` and ``rc_link`` attributes are what its telemetry
+reports. It flies the guarded setpoint exactly (no lag) and climbs at max_climb_m_s. ``cut(True)`` silences it as a lost radio would: not ``healthy``, not
 ``streaming``, no telemetry (``latest`` keeps the last snapshot), commands time out; the
 vehicle itself keeps flying. ``cut(False)`` brings it back.
 """
@@ -24,6 +27,7 @@ from swarmctl.vehicle.types import (
     Autopilot,
     CommandDenied,
     CommandTimeout,
+    FailsafeCheck,
     FlightMode,
     LandedState,
     LinkSettings,
@@ -37,6 +41,10 @@ class FakeLink:
         options = {k: v[-1] for k, v in parse_qs(url.partition(":")[2]).items()}
         east, north = (float(v) for v in options.get("home", "0,0").split(","))
         self._deny = set(filter(None, options.get("deny", "").split(",")))
+        self.arm_refusals = int(options.get("arm_refusals", "0"))  # the first N arms fail
+        self._failsafe_unset = options.get("failsafe", "") == "unset"
+        self._px4 = options.get("px4", "0") not in ("0", "")
+        self.failsafe, self.rc_link = False, None  # as its telemetry reports them
         self._silent = options.get("silent", "0") not in ("0", "")
         self._manual = options.get("manual", "0") not in ("0", "")
         self.battery = float(options.get("battery", "1"))
@@ -93,10 +101,13 @@ class FakeLink:
     async def set_guided(self) -> None:
         self._refuse("set_guided")
         self._guard.reset()
-        self.mode = FlightMode.GUIDED
+        self.mode, self.failsafe = FlightMode.GUIDED, False
 
     async def arm(self) -> None:
         self._refuse("arm")
+        if self.arm_refusals > 0:
+            self.arm_refusals -= 1
+            raise CommandDenied("COMPONENT_ARM_DISARM", "FAILED", "Arm: Need Position Estimate")
         self.armed = True
 
     async def takeoff(self, altitude_m: float) -> None:
@@ -110,8 +121,18 @@ class FakeLink:
                 raise CommandTimeout(f"takeoff to {altitude_m:g} m")
             await asyncio.sleep(0.02)
 
-    def set_velocity_enu(self, east: float, north: float, up: float) -> None:
-        self._guard.set(east, north, up)
+    def set_velocity_enu(
+        self, east: float, north: float, up: float, accel: Enu | None = None
+    ) -> None:
+        self._guard.set(east, north, up, accel)
+
+    async def ensure_failsafe(self, apply: bool) -> list[FailsafeCheck]:
+        """Nothing to set (the fake stops by itself: the guard), unless told to report its
+        failsafe as unset (``failsafe=unset``)."""
+        self._refuse("ensure_failsafe")
+        if self._failsafe_unset:
+            return [FailsafeCheck("GUID_TIMEOUT", 0.4, 3.0, False, "fake: not set")]
+        return []
 
     async def hold(self) -> None:
         self._refuse("hold")
@@ -147,7 +168,7 @@ class FakeLink:
         e, n, u = self.position
         ve = vn = vu = 0.0
         if self.armed and self.mode is FlightMode.GUIDED:
-            ve, vn, vu = self._guard.current()
+            ve, vn, vu = self._guard.current().velocity
         if self.mode is FlightMode.RTL:  # straight home at full speed
             dist = math.hypot(self._home.east_m - e, self._home.north_m - n)
             speed = min(self._settings.max_speed_m_s, dist / max(dt_s, 1e-9))
@@ -163,6 +184,8 @@ class FakeLink:
             self._climb_to = None
             if self.position.up_m < 0.1 and self.mode in (FlightMode.LAND, FlightMode.RTL):
                 self.armed = False  # landed: disarms by itself, as autopilots do
+                if self._px4:
+                    self.mode = FlightMode.GUIDED  # PX4: back to its last mode, OFFBOARD
         landed = LandedState.IN_AIR if self.position.up_m > 0.1 else LandedState.ON_GROUND
         tel = Telemetry(
             time_s=self._clock(),
@@ -177,6 +200,8 @@ class FakeLink:
             battery_voltage_v=16.8,
             gps_fix=3,
             satellites=12,
+            failsafe=self.failsafe,
+            rc_link=self.rc_link,
         )
         if not self._cut:
             self._latest = tel

@@ -23,7 +23,7 @@ from collections.abc import AsyncIterator, Callable
 from typing import Protocol
 
 from swarmctl.geo import Enu
-from swarmctl.vehicle.types import Autopilot, LinkSettings, Telemetry
+from swarmctl.vehicle.types import Autopilot, FailsafeCheck, LinkSettings, Setpoint, Telemetry
 
 Clock = Callable[[], float]
 
@@ -57,7 +57,9 @@ class VehicleLink(Protocol):
         """Open the link and wait for the autopilot's heartbeat (NoHeartbeat)."""
 
     async def wait_ready(self, timeout_s: float) -> None:
-        """Wait for GPS fix, home and pre-arm checks (NotReady names what is missing)."""
+        """Wait until the vehicle can arm in the mode the agent flies (GUIDED/OFFBOARD):
+        position estimate, home, pre-arm checks, its mode known (NotReady names what is
+        missing)."""
 
     async def set_guided(self) -> None:
         """Enter external velocity control: ArduPilot GUIDED, PX4 OFFBOARD (streaming)."""
@@ -67,9 +69,19 @@ class VehicleLink(Protocol):
     async def takeoff(self, altitude_m: float) -> None:
         """Climb to ``altitude_m`` above home; returns when there (CommandTimeout)."""
 
-    def set_velocity_enu(self, east: float, north: float, up: float) -> None:
-        """The controller's newest velocity (m/s, swarm frame); streamed, clamped and
+    def set_velocity_enu(
+        self, east: float, north: float, up: float, accel: Enu | None = None
+    ) -> None:
+        """The controller's newest velocity (m/s, swarm frame) and, optionally, the
+        acceleration that goes with it (feed-forward, m/s^2); streamed, clamped and
         replaced by zero if not refreshed within setpoint_timeout_s."""
+
+    async def ensure_failsafe(self, apply: bool) -> list[FailsafeCheck]:
+        """Read the autopilot's own failsafe parameters this controller relies on (its
+        offboard/guided timeouts: what stops the drone when the agent dies) and, with
+        ``apply``, set those that differ. Never raises for a refused or unreadable
+        parameter: the checks say so."""
+        ...
 
     async def hold(self) -> None: ...
 
@@ -88,42 +100,55 @@ class VehicleLink(Protocol):
 
 
 class SetpointGuard:
-    """The velocity the stream sends: the controller's newest, clamped, or zero if stale.
+    """The setpoint the stream sends: the controller's newest, clamped, or zero if stale.
 
     A controller that stops refreshing its setpoint (crashed task, stuck loop) must never
-    leave the drone flying the last one: after ``timeout_s`` the guard answers zero.
+    leave the drone flying the last one: after ``timeout_s`` the guard answers zero
+    velocity and no feed-forward.
     """
 
-    _ZERO = Enu(0.0, 0.0, 0.0)
+    ZERO = Setpoint(Enu(0.0, 0.0, 0.0))
 
     def __init__(self, settings: LinkSettings, clock: Clock) -> None:
         self._settings = settings
         self._clock = clock
-        # (velocity, time set) replaced as one object, so a stream thread reading it while
-        # the controller writes never pairs a new velocity with an old time
-        self._entry: tuple[Enu, float] = (self._ZERO, -math.inf)
+        # (setpoint, time set) replaced as one object, so a stream thread reading it while
+        # the controller writes never pairs a new setpoint with an old time
+        self._entry: tuple[Setpoint, float] = (self.ZERO, -math.inf)
         self.stale_periods = 0  # how many stream periods fell back to zero
 
-    def set(self, east: float, north: float, up: float) -> None:
-        if not all(math.isfinite(v) for v in (east, north, up)):
-            raise ValueError(f"velocity setpoint must be finite, got {(east, north, up)}")
+    def set(self, east: float, north: float, up: float, accel: Enu | None = None) -> None:
+        values = (east, north, up, *(accel or ()))
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"setpoint must be finite, got {values}")
         s = self._settings
-        speed = math.hypot(east, north)
-        scale = min(1.0, s.max_speed_m_s / speed) if speed > 0 else 1.0
-        up = max(-s.max_climb_m_s, min(s.max_climb_m_s, up))
-        self._entry = (Enu(east * scale, north * scale, up), self._clock())
+        velocity = Enu(*_clamp_h(east, north, s.max_speed_m_s), _clamp(up, s.max_climb_m_s))
+        if accel is not None:  # horizontal feed-forward only: the climb is velocity-held
+            accel = Enu(*_clamp_h(accel.east_m, accel.north_m, s.max_accel_m_s2), 0.0)
+        self._entry = (Setpoint(velocity, accel), self._clock())
 
     def reset(self) -> None:
         """Forget the setpoint (on leaving velocity control)."""
-        self._entry = (self._ZERO, -math.inf)
+        self._entry = (self.ZERO, -math.inf)
 
-    def current(self) -> Enu:
+    def current(self) -> Setpoint:
         """What to send now (safe to call from a stream thread)."""
-        velocity, updated = self._entry
+        setpoint, updated = self._entry
         if self._clock() - updated <= self._settings.setpoint_timeout_s:
-            return velocity
+            return setpoint
         self.stale_periods += 1
-        return self._ZERO
+        return self.ZERO
+
+
+def _clamp(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
+
+
+def _clamp_h(east: float, north: float, limit: float) -> tuple[float, float]:
+    """(east, north) scaled down to at most ``limit`` in length."""
+    norm = math.hypot(east, north)
+    scale = min(1.0, limit / norm) if norm > 0 else 1.0
+    return east * scale, north * scale
 
 
 class Broadcast:

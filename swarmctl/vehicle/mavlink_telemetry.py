@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from swarmctl.geo import GeoOrigin, geodetic_to_enu, ned_to_enu
 from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
 
-KEPT = ("SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE", "HOME_POSITION")
+KEPT = ("SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE", "HOME_POSITION", "EKF_STATUS_REPORT")
 LANDED = {
     M.MAV_LANDED_STATE_ON_GROUND: LandedState.ON_GROUND,
     M.MAV_LANDED_STATE_IN_AIR: LandedState.IN_AIR,
@@ -21,7 +21,14 @@ _UNKNOWN_U16 = 0xFFFF
 
 
 def telemetry_from(
-    gpi: Any, msgs: dict[str, Any], armed: bool, mode: FlightMode, origin: GeoOrigin, now: float
+    gpi: Any,
+    msgs: dict[str, Any],
+    armed: bool,
+    mode: FlightMode,
+    origin: GeoOrigin,
+    now: float,
+    failsafe: bool = False,
+    rc_link: bool | None = None,
 ) -> Telemetry:
     """A snapshot at a GLOBAL_POSITION_INT: position through pymap3d against the fleet
     origin (never LOCAL_POSITION_NED), the rest from the latest kept messages."""
@@ -46,4 +53,6 @@ def telemetry_from(
         gps_fix=gps.fix_type if gps else 0,
         satellites=gps.satellites_visible if gps else 0,
         vehicle_time_s=gpi.time_boot_ms / 1000.0,
+        failsafe=failsafe,
+        rc_link=rc_link,
     )

@@ -13,8 +13,10 @@ failsafe) switches mode, the stream stops and stays off until ``set_guided()``; 
 velocity control never overrides their mode (``Offboard.stop()``, which means Hold, is
 only sent while telemetry shows OFFBOARD; land and RTL go there directly, not via Hold).
 
-MAVSDK speaks as the vehicle's system id (``LinkSettings.vehicle_sysid``, else 1) with the
-onboard computer's component id (191), like the pymavlink adapter. Refusals carry the
+MAVSDK speaks as the vehicle's system id with the onboard computer's component id (191),
+like the pymavlink adapter: ``LinkSettings.vehicle_sysid`` if given, else the id the
+autopilot is heard with (MAVSDK fixes its own id when it is created, so a vehicle that is
+not system 1 is connected twice: once to learn its id, once as it). Refusals carry the
 MAVLink command and MAV_RESULT names the pymavlink adapter uses (``CommandDenied``).
 Every call toward the vehicle has a deadline; plugins are destroyed before their Mavsdk
 instance, and only once no call is still running inside them (the native library aborts
@@ -35,7 +37,10 @@ from mavsdk.asyncio import Configuration, Mavsdk, MavsdkConnectionError, System
 from mavsdk.asyncio.plugins import telemetry as mt
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 
+from swarmctl.geo import Enu
+from swarmctl.vehicle.failsafe import FailsafeParam, ParamType, failsafe_params
 from swarmctl.vehicle.link import Clock, SetpointGuard
 from swarmctl.vehicle.mavsdk_stream import ZERO, SetpointStream
 from swarmctl.vehicle.mavsdk_telemetry import TelemetryFollower, VehicleState
@@ -43,7 +48,9 @@ from swarmctl.vehicle.types import (
     Autopilot,
     CommandDenied,
     CommandTimeout,
+    FailsafeCheck,
     FlightMode,
+    LandedState,
     LinkLost,
     LinkSettings,
     NoHeartbeat,
@@ -82,6 +89,7 @@ _POLL_S = 0.05
 _SUPERVISE_S = 0.1
 _CLOSE_SLACK_S = 3.0  # close() takes at most command_timeout_s + this
 _RESUBSCRIBE_S = 1.0
+_MODE_RETRY_S = 1.5  # a mode change accepted but not shown this long is asked for again
 
 
 class MavsdkLink:
@@ -107,6 +115,7 @@ class MavsdkLink:
         self._telemetry: mt.TelemetryAsync | None = None
         self._action: ActionAsync | None = None
         self._offboard: OffboardAsync | None = None
+        self._param: ParamAsync | None = None
         self._tasks: set[asyncio.Task[None]] = set()
         self._inflight: set[asyncio.Future[Any]] = set()
         self._stream = SetpointStream(
@@ -175,20 +184,8 @@ class MavsdkLink:
             raise VehicleError("MavsdkLink.connect called twice")
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
-        self._mavsdk = Mavsdk(Configuration.create_manual(*self._own_ids, True))
         try:
-            await self._call("connect", self._mavsdk.add_any_connection(self._url), timeout_s)
-            left = max(0.0, deadline - loop.time())
-            found = self._mavsdk.first_autopilot(left)  # None after ``left`` seconds
-            system = await self._call("connect", found, left + 1.0)
-            if system is None:
-                raise CommandTimeout("no autopilot")
-            kind = await system.autopilot_type()
-            if kind != MavAutopilot.PX4:
-                raise VehicleError(
-                    f"{self._url}: autopilot is {kind.name}; the MAVSDK adapter flies PX4 only"
-                    " (use a pymavlink URL such as udpout:HOST:PORT for ArduPilot)"
-                )
+            system = await self._discover(timeout_s)
             sysid = await system.get_system_id()
             wanted = self._settings.vehicle_sysid
             if wanted is not None and sysid != wanted:
@@ -196,6 +193,13 @@ class MavsdkLink:
                     f"{self._url}: the autopilot heard is system {sysid}, not vehicle_sysid"
                     f" {wanted}"
                 )
+            if sysid != self._own_ids[0]:
+                # MAVSDK's own id is fixed when it is created: speak as the vehicle (one
+                # system id per vehicle on a shared network), so open it again with it
+                log.info("%s: vehicle is system %d: reconnecting as %d", self._url, sysid, sysid)
+                self._destroy_mavsdk()
+                self._own_ids = (sysid, ONBOARD_COMPUTER)
+                system = await self._discover(max(0.0, deadline - loop.time()))
         except BaseException as e:
             await self.close()
             if isinstance(e, CommandTimeout):
@@ -210,10 +214,36 @@ class MavsdkLink:
         self._telemetry = mt.TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
+        self._param = ParamAsync(system)
         self._start_subscriptions(self._telemetry, system)
         self._stream.attach(self._offboard._plugin)  # blocking plugin: thread-safe
         self._spawn(self._supervise())
         await self._set_rates(self._telemetry)
+
+    async def _discover(self, timeout_s: float) -> System:
+        """A Mavsdk speaking as ``own_ids`` on the connection, and the PX4 it hears."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        self._mavsdk = Mavsdk(Configuration.create_manual(*self._own_ids, True))
+        await self._call("connect", self._mavsdk.add_any_connection(self._url), timeout_s)
+        left = max(0.0, deadline - loop.time())
+        found = self._mavsdk.first_autopilot(left)  # None after ``left`` seconds
+        system = await self._call("connect", found, left + 1.0)
+        if system is None:
+            raise CommandTimeout("no autopilot")
+        kind = await system.autopilot_type()
+        if kind != MavAutopilot.PX4:
+            raise VehicleError(
+                f"{self._url}: autopilot is {kind.name}; the MAVSDK adapter flies PX4 only"
+                " (use a pymavlink URL such as udpout:HOST:PORT for ArduPilot)"
+            )
+        return system
+
+    def _destroy_mavsdk(self) -> None:
+        """Drop a Mavsdk that has no plugins yet (discovery spoke under the wrong id)."""
+        if self._mavsdk is not None and not any(not f.done() for f in self._inflight):
+            self._mavsdk.destroy()
+        self._mavsdk = None
 
     def _spawn(self, coroutine: Awaitable[None]) -> None:
         task = asyncio.ensure_future(coroutine)
@@ -275,7 +305,7 @@ class MavsdkLink:
             return await asyncio.wait_for(asyncio.shield(future), max(timeout_s, 0.0))
         except TimeoutError:
             raise CommandTimeout(f"{operation}: no answer within {timeout_s:g} s") from None
-        except (ActionError, OffboardError, mt.TelemetryError) as e:
+        except (ActionError, OffboardError, mt.TelemetryError, ParamError) as e:
             result = e.result.name
             silent = self._clock() - max(self._state.heard_at, started) > _SILENT_S
             if result in _NO_ANSWER or (result in _AMBIGUOUS and silent):
@@ -308,7 +338,9 @@ class MavsdkLink:
 
     # ------------------------------------------------------------------ operations
     async def wait_ready(self, timeout_s: float) -> None:
-        """Wait for global position, home and PX4's arming checks (health)."""
+        """Wait for global position, home, PX4's arming checks (health) and the vehicle's
+        mode, armed and landed state (a rejoin decides on them). A PX4 that landed is back
+        in OFFBOARD with no setpoints, where it cannot arm: it is put in Hold first."""
         tel, _, _ = self._plugins("wait_ready", heard=False)
         deadline = self._clock() + timeout_s
         missing = ["telemetry"]
@@ -317,13 +349,19 @@ class MavsdkLink:
                 raise LinkLost("wait_ready: link closed")
             left = deadline - self._clock()
             with contextlib.suppress(CommandTimeout, CommandDenied):
+                if self._stranded_in_offboard():
+                    await self._leave_stale_offboard()
                 h = await self._call("wait_ready: health", tel.health(), min(max(left, 0.1), 2.0))
+                s = self._state
                 checks = (
                     (self.healthy, "heartbeat"),
                     (h.is_global_position_ok, "global position"),
                     (h.is_home_position_ok, "home position"),
                     (h.is_armable, "pre-arm checks (armable)"),
-                    (self._state.latest is not None, "position telemetry"),
+                    (s.latest is not None, "position telemetry"),
+                    (s.mode is not FlightMode.UNKNOWN, "flight mode"),
+                    (s.armed_heard, "armed state"),
+                    (s.landed is not LandedState.UNKNOWN, "landed state"),
                 )
                 missing = [name for ok, name in checks if not ok]
             if not missing:
@@ -332,10 +370,61 @@ class MavsdkLink:
                 raise NotReady(f"not ready after {timeout_s:g} s: missing {', '.join(missing)}")
             await asyncio.sleep(0.2)
 
+    def _stranded_in_offboard(self) -> bool:
+        """PX4 after a landing: disarmed, back in OFFBOARD, no setpoint stream of ours."""
+        s = self._state
+        return s.armed_heard and not s.armed and s.mode is FlightMode.GUIDED
+
+    async def _leave_stale_offboard(self) -> None:
+        _, action, _ = self._plugins("hold")
+        log.info("%s: disarmed in OFFBOARD after landing: Hold", self._url)
+        self._stream.end()
+        await self._call("hold (leave OFFBOARD)", action.hold(), command=SET_MODE)
+        await self._until(
+            "hold", lambda: self._state.mode is FlightMode.HOLD, self._settings.mode_timeout_s,
+            "HOLD mode",
+        )  # fmt: skip
+
     async def arm(self) -> None:
+        """Arm (a PX4 stranded in OFFBOARD after a landing is put in Hold first); a
+        refusal says why when PX4 did (its STATUSTEXT)."""
         _, action, _ = self._plugins("arm")
-        await self._call("arm", action.arm(), command=ARM_DISARM)
+        if self._stranded_in_offboard():
+            await self._leave_stale_offboard()
+        asked = self._clock()
+        try:
+            await self._call("arm", action.arm(), command=ARM_DISARM)
+        except CommandDenied as refused:
+            await asyncio.sleep(0.1)  # the reason follows the answer
+            reason = self._follower.arm_text(asked)
+            if reason:
+                raise CommandDenied(refused.command, refused.result, reason) from None
+            raise
         await self._until("arm", lambda: self._state.armed, self._settings.mode_timeout_s, "armed")
+
+    async def ensure_failsafe(self, apply: bool) -> list[FailsafeCheck]:
+        """Read (and with ``apply`` set) PX4's offboard-loss parameters (param plugin)."""
+        wanted = failsafe_params(Autopilot.PX4, self._settings)
+        return [await self._check_param(p, apply) for p in wanted]
+
+    async def _check_param(self, p: FailsafeParam, apply: bool) -> FailsafeCheck:
+        param = self._param
+        if param is None or self._closed:
+            return FailsafeCheck(p.name, p.value, None, False, p.why)
+        is_int = p.ptype is ParamType.INT32
+        get = param.get_param_int if is_int else param.get_param_float
+        try:
+            found = float(await self._call(f"read {p.name}", get(p.name)))
+            if not apply or abs(found - p.value) <= 1e-3:
+                return FailsafeCheck(p.name, p.value, found, False, p.why)
+            value = int(p.value) if is_int else float(p.value)
+            put = param.set_param_int if is_int else param.set_param_float
+            await self._call(f"set {p.name}", put(p.name, value))
+            found = float(await self._call(f"read {p.name}", get(p.name)))
+        except VehicleError as e:
+            log.warning("%s: %s: %s", self._url, p.name, e)
+            return FailsafeCheck(p.name, p.value, None, False, p.why)
+        return FailsafeCheck(p.name, p.value, found, abs(found - p.value) <= 1e-3, p.why)
 
     async def disarm(self) -> None:
         _, action, _ = self._plugins("disarm")
@@ -412,15 +501,22 @@ class MavsdkLink:
                 _SETPOINT,
             )
             self._mavsdk_resending = True
-            await self._call(
-                "set_guided: offboard start", offboard.start(), deadline - self._clock(), SET_MODE
-            )
-            await self._until(
-                "set_guided",
-                lambda: self._state.mode is FlightMode.GUIDED,
-                self._settings.mode_timeout_s,
-                "OFFBOARD mode",
-            )
+            entered = self._clock() + self._settings.mode_timeout_s
+            while True:  # an accepted start that does not show is asked for again
+                await self._call(
+                    "set_guided: offboard start", offboard.start(),
+                    max(0.1, deadline - self._clock()), SET_MODE,
+                )  # fmt: skip
+                try:
+                    await self._until(
+                        "set_guided", lambda: self._state.mode is FlightMode.GUIDED,
+                        min(_MODE_RETRY_S, max(0.0, entered - self._clock())), "OFFBOARD mode",
+                    )  # fmt: skip
+                    break
+                except CommandTimeout:
+                    if self._clock() >= entered or not self.healthy:
+                        raise
+                    log.warning("%s: OFFBOARD accepted but not entered: asking again", self._url)
         except BaseException:
             self._stream.end()
             self._guard.reset()
@@ -432,10 +528,12 @@ class MavsdkLink:
             raise
         self._stream.entered()
 
-    def set_velocity_enu(self, east: float, north: float, up: float) -> None:
+    def set_velocity_enu(
+        self, east: float, north: float, up: float, accel: Enu | None = None
+    ) -> None:
         if self._stream.control_lost:
             return  # someone else has the vehicle: ignored until set_guided()
-        self._guard.set(east, north, up)
+        self._guard.set(east, north, up, accel)
 
     async def hold(self) -> None:
         await self._mode_command("hold", SET_MODE, lambda a: a.hold(), {FlightMode.HOLD})
@@ -559,8 +657,10 @@ class MavsdkLink:
             await asyncio.sleep(_POLL_S)
         if self._inflight:  # MAVSDK's own timeouts end these within a few seconds
             await asyncio.wait(self._inflight, timeout=max(0.0, deadline - loop.time()))
-        plugins = [p for p in (self._telemetry, self._action, self._offboard) if p is not None]
-        self._telemetry = self._action = self._offboard = None
+        plugins = [
+            p for p in (self._telemetry, self._action, self._offboard, self._param) if p is not None
+        ]
+        self._telemetry = self._action = self._offboard = self._param = None
         running = any(not f.done() for f in (*self._inflight, *self._tasks))
         if running or not self._stream.release():
             log.error("%s: MAVSDK calls still running; leaking the instance", self._url)

@@ -25,11 +25,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from mavsdk.asyncio.plugins.offboard import VelocityNedYaw
+from mavsdk.asyncio.plugins.offboard import AccelerationNed, PositionNedYaw, VelocityNedYaw
 
 from swarmctl.geo import Enu, enu_to_ned
 from swarmctl.vehicle.link import SetpointGuard
-from swarmctl.vehicle.types import LinkLost
+from swarmctl.vehicle.types import LinkLost, Setpoint
 
 log = logging.getLogger(__name__)
 ZERO = Enu(0.0, 0.0, 0.0)
@@ -151,18 +151,32 @@ class SetpointStream:
         self._control_lost = True
         self._guard.reset()
 
-    def setpoint(self, velocity: Enu | None = None) -> VelocityNedYaw:
-        """The guard's velocity (or ``velocity``) as MAVSDK's NED setpoint, yaw held."""
-        v = self._guard.current() if velocity is None else velocity
-        ned = enu_to_ned(*v)
+    def setpoint(self, velocity: Enu) -> VelocityNedYaw:
+        """``velocity`` as MAVSDK's NED setpoint, yaw held."""
+        ned = enu_to_ned(*velocity)
         return VelocityNedYaw(ned.north, ned.east, ned.down, self._yaw_deg)
 
+    def _send(self, plugin: Any, setpoint: Setpoint) -> None:
+        """Velocity only, or velocity with the acceleration feed-forward (MAVSDK has no
+        velocity+acceleration call: the position is NaN, which PX4 leaves uncontrolled)."""
+        velocity = self.setpoint(setpoint.velocity)
+        if setpoint.accel is None:
+            plugin.set_velocity_ned(velocity)
+            return
+        a = enu_to_ned(*setpoint.accel)
+        nowhere = PositionNedYaw(math.nan, math.nan, math.nan, self._yaw_deg)
+        plugin.set_position_velocity_acceleration_ned(
+            nowhere, velocity, AccelerationNed(a.north, a.east, a.down)
+        )
+
     def send_now(self, velocity: Enu | None = None) -> None:
-        """One setpoint now, active or not (blocking: run it off the loop); raises."""
+        """One setpoint now (the guard's, or ``velocity``), active or not (blocking: run
+        it off the loop); raises."""
         with self._lock:
             if self._plugin is None:
                 raise LinkLost("setpoint stream closed")
-            self._plugin.set_velocity_ned(self.setpoint(velocity))
+            setpoint = self._guard.current() if velocity is None else Setpoint(velocity)
+            self._send(self._plugin, setpoint)
             self._last_ok = time.monotonic()
 
     def stop(self) -> None:
@@ -207,6 +221,6 @@ class SetpointStream:
                 self._lose_locked("the vehicle left OFFBOARD")
                 plugin.set_velocity_ned(self.setpoint(ZERO))  # what MAVSDK repeats from now
                 return
-            plugin.set_velocity_ned(self.setpoint())
+            self._send(plugin, self._guard.current())
             self._last_ok = time.monotonic()
             self.sent += 1

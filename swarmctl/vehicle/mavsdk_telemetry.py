@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any
@@ -40,6 +41,8 @@ MODES = {  # PX4 modes as MAVSDK names them; anything else (READY, FOLLOW_ME) is
     ),
 }
 LANDED = {mt.LandedState[s.name]: s for s in LandedState}  # same names on both sides
+_T = mt.StatusTextType
+_QUIET_TEXTS = frozenset({_T.DEBUG, _T.INFO, _T.NOTICE})  # logged at debug level
 
 
 @dataclass(slots=True)
@@ -58,12 +61,14 @@ class VehicleState:
     velocity: Enu = ZERO
     heading_deg: float = math.nan
     armed: bool = False
+    armed_heard: bool = False  # the armed state has been reported at least once
     mode: FlightMode = FlightMode.UNKNOWN
     landed: LandedState = LandedState.UNKNOWN
     battery_remaining: float = math.nan
     battery_voltage_v: float = math.nan
     gps_fix: int = 0
     satellites: int = 0
+    rc_link: bool | None = None  # MAVSDK's RC status: a transmitter is heard
 
 
 class TelemetryFollower:
@@ -82,6 +87,14 @@ class TelemetryFollower:
         self.broadcast = Broadcast()
         self.bad_items = 0  # telemetry items that could not be applied
         self._bad_log = Throttle(5.0)
+        self._texts: deque[tuple[float, str]] = deque(maxlen=16)  # (link time, STATUSTEXT)
+
+    def arm_text(self, since: float, window_s: float = 3.0) -> str:
+        """PX4's newest word on arming since ``since`` (STATUSTEXT), or ''."""
+        for at, text in reversed(self._texts):
+            if at >= since - window_s and "arm" in text.lower():
+                return text
+        return ""
 
     def start(self, tel: mt.TelemetryAsync, system: System, spawn: Spawn) -> None:
         """Follow every stream the link needs, each in its own task."""
@@ -107,7 +120,15 @@ class TelemetryFollower:
             s.connected = up
 
         def armed(value: bool) -> None:
-            s.armed = value
+            s.armed, s.armed_heard = value, True
+
+        def rc(value: mt.RcStatus) -> None:
+            s.rc_link = bool(value.is_available)
+
+        def text(value: mt.StatusText) -> None:
+            self._texts.append((self._clock(), str(value.text)))
+            level = logging.DEBUG if value.type in _QUIET_TEXTS else logging.WARNING
+            log.log(level, "%s says: %s", self._url, value.text)
 
         def mode(value: mt.FlightMode) -> None:
             s.mode = MODES.get(value, FlightMode.OTHER)
@@ -127,6 +148,8 @@ class TelemetryFollower:
             ("landed state", tel.subscribe_landed_state, landed),
             ("battery", tel.subscribe_battery, battery),
             ("gps", tel.subscribe_gps_info, gps),
+            ("rc status", tel.subscribe_rc_status, rc),
+            ("status text", tel.subscribe_status_text, text),
         ]
         for name, sub, apply in follow:
             spawn(self._follow(name, sub, apply))
@@ -183,5 +206,6 @@ class TelemetryFollower:
             battery_voltage_v=s.battery_voltage_v,
             gps_fix=s.gps_fix,
             satellites=s.satellites,
+            rc_link=s.rc_link,
         )
         self.broadcast.publish(s.latest)

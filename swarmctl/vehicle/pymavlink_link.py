@@ -21,20 +21,23 @@ import contextlib
 import logging
 import math
 import os
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import AsyncIterator, Coroutine
 from typing import Any
 
-from swarmctl.geo import enu_to_ned
+from swarmctl.geo import Enu, enu_to_ned
 from swarmctl.vehicle import modes
+from swarmctl.vehicle.failsafe import failsafe_params
 from swarmctl.vehicle.link import Broadcast, Clock, SetpointGuard
 from swarmctl.vehicle.mavlink_commands import CommandSender, Waiters
+from swarmctl.vehicle.mavlink_params import ParamClient, check_failsafe
 from swarmctl.vehicle.mavlink_telemetry import KEPT as _KEPT
 from swarmctl.vehicle.mavlink_telemetry import telemetry_from
 from swarmctl.vehicle.types import (
     Autopilot,
     CommandDenied,
     CommandTimeout,
+    FailsafeCheck,
     FlightMode,
     LinkLost,
     LinkSettings,
@@ -61,6 +64,11 @@ VELOCITY_ONLY = (  # ignore position, acceleration, yaw and yaw rate: 0b0000_110
     | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE
     | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
+VELOCITY_ACCEL = VELOCITY_ONLY & ~(  # the same, with the acceleration as feed-forward
+    M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+)
 _AUTOPILOTS = {
     M.MAV_AUTOPILOT_ARDUPILOTMEGA: Autopilot.ARDUPILOT,
     M.MAV_AUTOPILOT_PX4: Autopilot.PX4,
@@ -71,7 +79,17 @@ _STREAMS = (  # message, rate in Hz (None: the telemetry rate)
     (M.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0),
     (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
 )
+_ARDUPILOT_STREAMS = ((M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2.0),)  # its position estimate
 _DEAD_WAKEUPS = 50  # readable with nothing to read this many times in a row: EOF
+# ArduPilot arms (in GUIDED) only with an absolute horizontal position, not dead-reckoning
+# (Copter::ekf_has_absolute_position once armed): EKF_STATUS_REPORT flags
+_EKF_POSITION = M.EKF_POS_HORIZ_ABS
+_EKF_NO_POSITION = M.EKF_CONST_POS_MODE
+_MODE_RETRY_S = 1.5  # a mode change accepted but not shown this long is asked for again
+_ARM_TEXT_S = 3.0  # a STATUSTEXT this recent may explain a refused arm
+_ARM_TEXTS = ("arm", "prearm", "pre-arm", "preflight")  # how they start (lower case)
+_FAILSAFE_STATES = (M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY)
+_RC = M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
 
 
 class PymavlinkLink:
@@ -94,6 +112,8 @@ class PymavlinkLink:
         self._msgs: dict[str, Any] = {}  # latest message of each type we use
         self._latest: Telemetry | None = None
         self._empty_wakeups = 0
+        self._texts: deque[tuple[float, str]] = deque(maxlen=16)  # (link time, STATUSTEXT)
+        self._params = ParamClient(self._send_param_read, self._send_param_set, bytewise=False)
         self.counters: Counter[str] = Counter()
 
     # --- identity and state ------------------------------------------------------------
@@ -184,7 +204,8 @@ class PymavlinkLink:
 
     async def _request_streams(self) -> None:
         """Ask for the rates we need; an autopilot that refuses keeps its defaults."""
-        for msg_id, hz in _STREAMS:
+        extra = _ARDUPILOT_STREAMS if self._autopilot is Autopilot.ARDUPILOT else ()
+        for msg_id, hz in (*_STREAMS, *extra):
             interval_us = 1e6 / (hz or self._settings.telemetry_rate_hz)
             with contextlib.suppress(CommandDenied, CommandTimeout):
                 await self._command(
@@ -198,8 +219,11 @@ class PymavlinkLink:
             await self._command(M.MAV_CMD_REQUEST_MESSAGE, home, timeout=1.5)
 
     async def wait_ready(self, timeout_s: float) -> None:
+        """Until the vehicle could arm in GUIDED/OFFBOARD (see ``_not_ready``). A PX4 that
+        landed is back in OFFBOARD with no setpoints, where it cannot arm: it is put in
+        Hold first, so that its pre-arm checks are those of a mode it can arm in."""
         deadline = self._clock() + timeout_s
-        next_home_request = self._clock() + 2.0
+        next_home_request = next_hold = self._clock() + 2.0
         while True:
             missing = self._not_ready()
             if not missing:
@@ -209,15 +233,28 @@ class PymavlinkLink:
             if "home position" in missing and self._clock() > next_home_request:
                 next_home_request = self._clock() + 2.0
                 self._spawn(self._request_home())
+            if self._stranded_in_offboard() and self._clock() > next_hold:
+                next_hold = self._clock() + 2.0
+                self._spawn(self._leave_stale_offboard())
             await asyncio.sleep(0.1)
 
     def _not_ready(self) -> list[str]:
+        """What keeps the vehicle from arming in the mode the agent flies. ArduCopter's
+        SYS_STATUS pre-arm bit is computed for the *current* mode (STABILIZE after boot
+        needs no position), and its GPS fix and home come ~20 s before the EKF uses GPS:
+        the position estimate is read from EKF_STATUS_REPORT."""
         missing = [] if self.healthy else ["heartbeat"]
+        if "HEARTBEAT" not in self._msgs:
+            missing.append("flight mode")
         gps = self._msgs.get("GPS_RAW_INT")
         if gps is None or gps.fix_type < M.GPS_FIX_TYPE_3D_FIX:
             missing.append("3D GPS fix")
         if "HOME_POSITION" not in self._msgs:
             missing.append("home position")
+        if self._autopilot is Autopilot.ARDUPILOT and not self.position_estimate:
+            missing.append("position estimate (EKF not using GPS yet)")
+        if self._stranded_in_offboard():
+            missing.append("a mode to arm in (OFFBOARD without setpoints after a landing)")
         status = self._msgs.get("SYS_STATUS")
         prearm = M.MAV_SYS_STATUS_PREARM_CHECK
         if status is None:
@@ -227,6 +264,36 @@ class PymavlinkLink:
         ):
             missing.append("pre-arm checks")
         return missing
+
+    @property
+    def position_estimate(self) -> bool:
+        """ArduPilot's EKF has an absolute horizontal position (not constant-position
+        mode); always True for other autopilots (their pre-arm bit covers it)."""
+        if self._autopilot is not Autopilot.ARDUPILOT:
+            return True
+        ekf = self._msgs.get("EKF_STATUS_REPORT")
+        return bool(ekf and ekf.flags & _EKF_POSITION and not ekf.flags & _EKF_NO_POSITION)
+
+    def _stranded_in_offboard(self) -> bool:
+        """PX4 after a landing: disarmed, back in OFFBOARD, no setpoint stream of ours."""
+        return (
+            self._autopilot is Autopilot.PX4
+            and not self.armed
+            and self.mode is FlightMode.GUIDED
+            and self._stream_task is None
+        )
+
+    async def _leave_stale_offboard(self) -> None:
+        with contextlib.suppress(VehicleError):
+            async with self._operation:
+                if self._stranded_in_offboard():
+                    _log.info("%s: disarmed in OFFBOARD after landing: Hold", self._device)
+                    await self._set_mode(FlightMode.HOLD)
+
+    async def ensure_failsafe(self, apply: bool) -> list[FailsafeCheck]:
+        self._params.bytewise = self._autopilot is Autopilot.PX4
+        wanted = failsafe_params(self._autopilot, self._settings)
+        return await check_failsafe(self._params, wanted, apply, self._settings.mode_timeout_s)
 
     async def close(self) -> None:
         if self._stream_task is not None and self._conn is not None and self.healthy:
@@ -265,12 +332,30 @@ class PymavlinkLink:
 
     async def arm(self) -> None:
         """Arm; an ArduCopter is put in GUIDED first (companion computers arm there, and
-        its GUIDED takeoff needs it)."""
+        its GUIDED takeoff needs it), a PX4 stranded in OFFBOARD in Hold. A refusal says
+        why when the autopilot did (its STATUSTEXT, e.g. "Arm: Need Position Estimate")."""
         async with self._operation:
             if self._autopilot is Autopilot.ARDUPILOT and self.mode is not FlightMode.GUIDED:
                 await self._set_mode(FlightMode.GUIDED)
-            await self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            if self._stranded_in_offboard():
+                await self._set_mode(FlightMode.HOLD)
+            asked = self._clock()
+            try:
+                await self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            except CommandDenied as refused:
+                await asyncio.sleep(0.1)  # the autopilot's reason follows its ACK
+                reason = self._arm_text(asked)
+                if reason:
+                    raise CommandDenied(refused.command, refused.result, reason) from None
+                raise
             await self._until(lambda: self.armed, self._settings.mode_timeout_s, "armed")
+
+    def _arm_text(self, since: float) -> str:
+        """The autopilot's newest word on arming since ``since`` (STATUSTEXT), or ''."""
+        for at, text in reversed(self._texts):
+            if at >= since - _ARM_TEXT_S and text.lower().startswith(_ARM_TEXTS):
+                return text
+        return ""
 
     async def disarm(self) -> None:
         async with self._operation:
@@ -304,8 +389,10 @@ class PymavlinkLink:
                 f"climb to {altitude_m:g} m",
             )
 
-    def set_velocity_enu(self, east: float, north: float, up: float) -> None:
-        self._guard.set(east, north, up)
+    def set_velocity_enu(
+        self, east: float, north: float, up: float, accel: Enu | None = None
+    ) -> None:
+        self._guard.set(east, north, up, accel)
 
     async def hold(self) -> None:
         await self._leave_velocity_control(FlightMode.HOLD)
@@ -337,6 +424,16 @@ class PymavlinkLink:
             raise LinkLost("link closed")
         self._conn.mav.command_long_send(self._sysid, 1, command, confirmation, *params)
 
+    def _send_param_read(self, name: bytes) -> None:
+        if self._conn is None:
+            raise LinkLost("link closed")
+        self._conn.mav.param_request_read_send(self._sysid, 1, name, -1)
+
+    def _send_param_set(self, name: bytes, wire: float, ptype: int) -> None:
+        if self._conn is None:
+            raise LinkLost("link closed")
+        self._conn.mav.param_set_send(self._sysid, 1, name, wire, ptype)
+
     async def _command(self, command: int, *params: float, timeout: float | None = None) -> None:
         if self._conn is None:
             raise LinkLost("link not connected")
@@ -346,20 +443,32 @@ class PymavlinkLink:
         await self._commands.run(command, params, timeout or self._settings.command_timeout_s)
 
     async def _set_mode(self, mode: FlightMode, retry_rejected: bool = False) -> None:
+        """DO_SET_MODE until the heartbeat shows ``mode``: a "not yet" (PX4 while the
+        offboard signal builds) with ``retry_rejected``, and an accepted change that does
+        not show within _MODE_RETRY_S (seen on real PX4), are asked for again."""
         custom = modes.REQUEST[self._autopilot][mode]
         params = modes.set_mode_params(self._autopilot, custom)
         deadline = self._clock() + self._settings.mode_timeout_s
         while True:
             try:
                 await self._command(M.MAV_CMD_DO_SET_MODE, *params)
-                break
-            except CommandDenied as refused:  # PX4: "not yet" while the offboard signal builds
+            except CommandDenied as refused:
                 if not (retry_rejected and refused.result == "TEMPORARILY_REJECTED"):
                     raise
                 if self._clock() > deadline:
                     raise
                 await asyncio.sleep(0.2)
-        await self._until(lambda: self.mode is mode, self._settings.mode_timeout_s, f"mode {mode}")
+                continue
+            wait = min(_MODE_RETRY_S, max(0.0, deadline - self._clock()))
+            try:
+                await self._until(lambda: self.mode is mode, wait, f"mode {mode}")
+                return
+            except CommandTimeout:
+                if self._clock() >= deadline:
+                    raise CommandTimeout(
+                        f"mode {mode}: not reached within {self._settings.mode_timeout_s:g} s"
+                    ) from None
+                _log.warning("%s: mode %s accepted but not shown: asking again", self._device, mode)
 
     async def _until(self, condition, timeout_s: float, what: str) -> None:
         await self._waiters.until(condition, timeout_s, what)
@@ -376,30 +485,21 @@ class PymavlinkLink:
         self._guard.reset()
 
     async def _stream(self) -> None:
-        """The velocity setpoint at setpoint_rate_hz, NED at the wire (velocity-only)."""
+        """The setpoint at setpoint_rate_hz, NED at the wire: velocity, and the
+        acceleration feed-forward when the controller gave one."""
         period = 1.0 / self._settings.setpoint_rate_hz
         loop = asyncio.get_running_loop()
         next_at = loop.time()
         while self._conn is not None:
-            north, east, down = enu_to_ned(*self._guard.current())
+            velocity, accel = self._guard.current()
+            north, east, down = enu_to_ned(*velocity)
+            mask, acc = VELOCITY_ONLY, (0.0, 0.0, 0.0)
+            if accel is not None:
+                mask, acc = VELOCITY_ACCEL, tuple(enu_to_ned(*accel))
             self._conn.mav.set_position_target_local_ned_send(
-                0,
-                self._sysid,
-                1,
-                M.MAV_FRAME_LOCAL_NED,
-                VELOCITY_ONLY,
-                0,
-                0,
-                0,
-                north,
-                east,
-                down,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
+                0, self._sysid, 1, M.MAV_FRAME_LOCAL_NED, mask,
+                0, 0, 0, north, east, down, *acc, 0, 0,
+            )  # fmt: skip
             next_at = max(next_at + period, loop.time())
             await asyncio.sleep(next_at - loop.time())
 
@@ -454,6 +554,12 @@ class PymavlinkLink:
             self._on_heartbeat(msg)
         elif kind == "COMMAND_ACK":
             self._commands.on_ack(msg, self._sysid, COMPONENT)
+        elif kind == "PARAM_VALUE":
+            self._params.on_value(msg)
+        elif kind == "STATUSTEXT":
+            self._texts.append((self._clock(), str(msg.text)))
+            level = logging.WARNING if msg.severity <= M.MAV_SEVERITY_WARNING else logging.DEBUG
+            _log.log(level, "%s says: %s", self._device, msg.text)
         elif kind in _KEPT:
             self._msgs[kind] = msg
         elif kind == "GLOBAL_POSITION_INT":
@@ -485,8 +591,24 @@ class PymavlinkLink:
             _log.warning("%s: left velocity control (%s)", self._device, self.mode)
             self._cancel_stream()
 
+    @property
+    def failsafe(self) -> bool:
+        """The heartbeat's system status says a failsafe acts (PX4: CRITICAL)."""
+        hb = self._msgs.get("HEARTBEAT")
+        return bool(hb and hb.system_status in _FAILSAFE_STATES)
+
+    @property
+    def rc_link(self) -> bool | None:
+        """A pilot's RC receiver is present and healthy (SYS_STATUS), None before it."""
+        status = self._msgs.get("SYS_STATUS")
+        if status is None:
+            return None
+        seen = status.onboard_control_sensors_present & status.onboard_control_sensors_health
+        return bool(seen & _RC)
+
     def _publish(self, gpi: Any) -> None:
         self._latest = telemetry_from(
-            gpi, self._msgs, self.armed, self.mode, self._settings.origin, self._clock()
-        )
+            gpi, self._msgs, self.armed, self.mode, self._settings.origin, self._clock(),
+            failsafe=self.failsafe, rc_link=self.rc_link,
+        )  # fmt: skip
         self._broadcast.publish(self._latest)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Literal, NamedTuple
 
 import msgspec
 from msgspec import Meta
@@ -62,10 +62,20 @@ class Telemetry:
     gps_fix: int  # GPS_FIX_TYPE: 3 = 3D fix
     satellites: int
     vehicle_time_s: float = math.nan  # the autopilot's own clock (boot time), if it says
+    failsafe: bool = False  # the autopilot says one of its failsafes is acting (it chose the mode)
+    rc_link: bool | None = None  # a pilot's transmitter is heard; None: the link cannot tell
 
     @property
     def speed_h_m_s(self) -> float:
         return math.hypot(self.velocity.east_m, self.velocity.north_m)
+
+
+class Setpoint(NamedTuple):
+    """What the setpoint stream sends: a velocity, and optionally the acceleration that
+    goes with it as feed-forward (a turning velocity needs one, or the autopilot lags)."""
+
+    velocity: Enu  # m/s
+    accel: Enu | None = None  # m/s^2; None: velocity only
 
 
 Positive = Annotated[float, Meta(gt=0)]
@@ -85,6 +95,12 @@ class LinkOptions(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     takeoff_timeout_s: Positive = 60.0
     mode_timeout_s: Positive = 5.0  # a mode change to show in the heartbeat
     altitude_tolerance_m: Positive = 0.5  # takeoff is done this close to the target
+    max_accel_m_s2: Positive = 3.0  # clamp of the acceleration feed-forward (horizontal)
+    # The autopilot's own last line when this controller dies (README "Connecting a real
+    # drone"): set at connect ("set"), or only read back and warned about ("verify").
+    autopilot_failsafe: Literal["set", "verify"] = "set"
+    guided_timeout_s: Annotated[float, Meta(ge=0.1, le=5.0)] = 0.4  # ArduCopter GUID_TIMEOUT
+    offboard_loss_timeout_s: Annotated[float, Meta(ge=0.1, le=5.0)] = 0.5  # PX4 COM_OF_LOSS_T
 
 
 class LinkSettings(LinkOptions, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -132,3 +148,25 @@ class CommandDenied(VehicleError):
 
 class NotReady(VehicleError):
     """The vehicle did not become ready to fly within the deadline; says what is missing."""
+
+
+@dataclass(frozen=True, slots=True)
+class FailsafeCheck:
+    """One autopilot parameter this controller relies on when it dies (what it stops the
+    drone with): the value wanted, the one found, and whether this link set it."""
+
+    param: str
+    wanted: float
+    found: float | None  # None: could not be read
+    applied: bool = False  # this link wrote ``wanted`` (and the autopilot echoed it)
+    why: str = ""  # what the parameter does for us, for the log line
+
+    @property
+    def ok(self) -> bool:
+        return self.found is not None and math.isclose(self.found, self.wanted, abs_tol=1e-3)
+
+    def describe(self) -> str:
+        found = "unreadable" if self.found is None else f"{self.found:g}"
+        if self.ok:
+            return f"{self.param}={self.wanted:g}" + (" (set)" if self.applied else "")
+        return f"{self.param} is {found}, wanted {self.wanted:g} ({self.why})"

@@ -66,7 +66,11 @@ def test_status_json_shows_the_network_and_every_drone(flight):
     assert net["channel"] == 0 and net["root"] == 0 and net["members"] == [0, 1, 2]
     assert net["connected"] is True
     assert {d["id"] for d in view["drones"]} == {0, 1, 2}
-    assert all(d["phase"] == "monitoring" and d["age_s"] < 2.0 for d in view["drones"])
+    assert all(d["phase"] == "monitoring" for d in view["drones"])
+    # states arrive every 0.2 s within milliseconds: the view's age shows that (a view
+    # taken while the loop was blocked loading kernels showed ~1 s)
+    period = 1.0 / CONFIG.agent.state_rate_hz
+    assert all(d["age_s"] < 2 * period + 0.2 for d in view["drones"]), view["drones"]
 
 
 def test_relocate_hold_resume_round_trip(flight):

@@ -2,8 +2,9 @@
 
     python tests/integration/link_process.py URL
 
-Prints ``streaming`` once its vehicle is in velocity control, then refreshes an east
-2 m/s setpoint forever. The test SIGKILLs it: no goodbye, no clean shutdown.
+Sets the autopilot's failsafe parameters as the agent does (``ensure_failsafe``), prints
+``streaming`` once its vehicle is in velocity control, then refreshes an east 2 m/s
+setpoint forever. The test SIGKILLs it: no goodbye, no clean shutdown.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from swarmctl.vehicle.types import LinkSettings
 async def main(url: str) -> None:
     link = open_link(url, LinkSettings(origin=GeoOrigin(47.397742, 8.545594, 488.0)))
     await link.connect(10)
+    checks = await link.ensure_failsafe(apply=True)  # as the agent does at connect
+    assert all(c.ok for c in checks), [c.describe() for c in checks]
     await link.wait_ready(30)
     await link.arm()
     await link.takeoff(3.0)

@@ -162,18 +162,23 @@ def test_a_killed_controller_process_lets_the_autopilot_failsafe_act(mock_fleet,
             vehicle = lambda: f.server.fleet.vehicles[0].ap  # noqa: E731
             speed = lambda: math.hypot(*vehicle().kin.vel[:2])  # noqa: E731
             assert f.call(speed) > 1.5
+            # the link set the autopilot's failsafe at connect (ensure_failsafe)
+            param = lambda name: f.call(lambda: vehicle().params.get(name))  # noqa: E731
             proc.kill()
             proc.wait(timeout=10)
             killed = time.monotonic()
-            if personality is Personality.ARDUCOPTER:  # GUIDED velocity timeout 3 s: stop
+            if personality is Personality.ARDUCOPTER:  # GUIDED velocity timeout: stop
+                assert param("GUID_TIMEOUT") == pytest.approx(0.4)
                 while f.call(speed) > 0.2:
-                    assert time.monotonic() - killed < 3.0 + 3.0
+                    assert time.monotonic() - killed < 0.5 + 3.0
                     time.sleep(0.1)
-                assert time.monotonic() - killed > 2.0
-            else:  # PX4: offboard loss > 1 s: Hold
+                assert time.monotonic() - killed > 0.4
+            else:  # PX4: offboard loss after COM_OF_LOSS_T: Hold (COM_OBL_RC_ACT 5)
+                assert param("COM_OF_LOSS_T") == pytest.approx(0.5)
+                assert param("COM_OBL_RC_ACT") == 5
                 hold = f.call(lambda: vehicle().rules.mode_name(vehicle().custom_mode))
                 while "LOITER" not in hold:
-                    assert time.monotonic() - killed < 1.0 + 3.0
+                    assert time.monotonic() - killed < 0.5 + 3.0
                     time.sleep(0.1)
                     hold = f.call(lambda: vehicle().rules.mode_name(vehicle().custom_mode))
                 assert f.call(lambda: vehicle().failsafe) == "offboard signal lost"
@@ -213,12 +218,15 @@ def test_denied_arm_timeout_and_link_loss_are_typed(mock_fleet, settings, person
                 f.call(f.server.faults.gps_loss, 0)
                 with pytest.raises(CommandDenied) as refused:
                     await link.arm()
-                # ArduCopter already refuses GUIDED without a position; PX4 refuses the arm
-                expected = (
-                    "DO_SET_MODE" if personality is Personality.ARDUCOPTER else "COMPONENT_ARM"
-                )
-                assert refused.value.command.startswith(expected)
-                assert refused.value.result in ("FAILED", "DENIED", "TEMPORARILY_REJECTED")
+                # both take the mode (ArduCopter: GUIDED while disarmed, whatever the
+                # position) and refuse the arm; the refusal carries the autopilot's words
+                assert refused.value.command == "COMPONENT_ARM_DISARM"
+                assert refused.value.result in ("FAILED", "TEMPORARILY_REJECTED")
+                reason = {
+                    Personality.ARDUCOPTER: "Arm: Need Position Estimate",
+                    Personality.PX4: "Arming denied: no position estimate",
+                }[personality]
+                assert str(refused.value).endswith(f"({reason})")
                 assert not link.armed
                 f.call(f.server.faults.gps_restore, 0)
                 await link.wait_ready(30)

@@ -32,6 +32,7 @@ class Harness:
     ) -> None:
         self.now = 0.0
         self.tick_hz = tick_hz
+        config.setdefault("ekf_settle_s", 0.0)  # protocol tests: position usable at boot
         cfg = FleetConfig(count, personality, ORIGIN, tick_hz=tick_hz, **config)  # type: ignore[arg-type]
         self.fleet = FleetSim(cfg, self.now, np.random.default_rng(1))
         self.gcs = M.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
@@ -125,10 +126,11 @@ POSITION_ONLY_MASK = (
 
 @contextmanager
 def running_fleet(
-    personality: Personality, count: int = 1, **server: object
+    personality: Personality, count: int = 1, ekf_settle_s: float = 0.0, **server: object
 ) -> Iterator[FleetThread]:
-    """A real MockServer on ephemeral loopback ports, on its own thread; always stopped."""
-    config = FleetConfig(count, personality, ORIGIN)
+    """A real MockServer on ephemeral loopback ports, on its own thread; always stopped.
+    Its position estimate is usable at once unless ``ekf_settle_s`` says otherwise."""
+    config = FleetConfig(count, personality, ORIGIN, ekf_settle_s=ekf_settle_s)
     thread = FleetThread(MockServer(config, base_port=0, **server))  # type: ignore[arg-type]
     thread.start()
     try:

@@ -27,6 +27,7 @@ REFUSED = {
 }
 HOLD = px4_custom_mode(Px4MainMode.AUTO, Px4SubMode.LOITER)
 OFFBOARD = px4_custom_mode(Px4MainMode.OFFBOARD)
+POSCTL = px4_custom_mode(Px4MainMode.POSCTL)
 
 
 def airborne(h: Harness, alt: float = 10.0) -> None:
@@ -229,7 +230,9 @@ def test_px4_offboard_needs_a_fresh_setpoint_stream() -> None:
     assert h.ap().custom_mode == OFFBOARD
 
 
-def test_px4_offboard_loss_over_one_second_switches_to_hold() -> None:
+def test_px4_offboard_loss_with_defaults_is_position_mode_sinking() -> None:
+    """As real PX4 (../shared/px4, COM_OBL_RC_ACT=0, no RC): Position mode after
+    COM_OF_LOSS_T, flagged as a failsafe, sinking at 0.7-0.85 m/s until it lands."""
     h = Harness(Personality.PX4)
     airborne(h, 5.0)
     guided(h)
@@ -238,9 +241,26 @@ def test_px4_offboard_loss_over_one_second_switches_to_hold() -> None:
     h.advance(0.9)  # silence below COM_OF_LOSS_T
     assert h.ap().custom_mode == OFFBOARD
     h.advance(0.3)
+    assert h.ap().custom_mode == POSCTL and h.ap().failsafe == "offboard signal lost"
+    h.advance(3.0)
+    assert h.last("HEARTBEAT").system_status == M.MAV_STATE_CRITICAL
+    assert h.ap().kin.vel[2] == pytest.approx(0.7, abs=0.1)  # sinking (NED: down > 0)
+    h.advance(10.0)
+    assert h.ap().kin.on_ground
+
+
+def test_px4_offboard_loss_with_hold_action_holds() -> None:
+    """COM_OBL_RC_ACT=5 (what the agent sets at connect): Hold, braked, altitude kept."""
+    h = Harness(Personality.PX4)
+    h.ap().params.set("COM_OBL_RC_ACT", 5)
+    airborne(h, 5.0)
+    guided(h)
+    h.advance(3.0, every=lambda: h.velocity(2.0, 0.0, 0.0))
+    h.advance(1.2)
     assert h.ap().custom_mode == HOLD and h.ap().failsafe == "offboard signal lost"
     h.advance(6.0)
     assert math.hypot(*h.ap().kin.vel[:2]) < 0.1  # braked and holding
+    assert h.ap().kin.altitude_m == pytest.approx(5.0, abs=0.5)
     h.advance(1.1)
     assert h.last("HEARTBEAT").system_status == M.MAV_STATE_CRITICAL
 
@@ -275,10 +295,12 @@ def test_velocity_frames(personality: Personality, frame: int) -> None:
     h.ap().kin = KinState(h.ap().kin.pos, yaw=math.pi / 2, on_ground=False)  # face east
     h.advance(4.0, every=lambda: h.velocity(2.0, 0.0, 0.0, frame=frame))
     vn, ve, _ = h.ap().kin.vel
+    # direction exact; speed most of the way (PX4's velocity loop settles slowly: ~90%)
+    assert 1.5 < math.hypot(vn, ve) < 2.05
     if frame == M.MAV_FRAME_BODY_NED:  # forward = east when facing east
-        assert (vn, ve) == pytest.approx((0.0, 2.0), abs=0.05)
+        assert math.atan2(ve, vn) == pytest.approx(math.pi / 2, abs=0.03)
     else:
-        assert (vn, ve) == pytest.approx((2.0, 0.0), abs=0.05)
+        assert math.atan2(ve, vn) == pytest.approx(0.0, abs=0.03)
 
 
 def test_position_targets_local_and_offset(harness: Harness) -> None:

@@ -115,10 +115,16 @@ def test_pymavlink_flight_moves_as_commanded(personality: Personality) -> None:
         dt = (end.time_boot_ms - start.time_boot_ms) / 1000.0
         assert dt > 2.5
         dn, de = displacement_ned(start, end)
-        # kinematic tracking is exact at steady state; 3 % covers a late tick or two
-        assert dn == pytest.approx(vn * dt, rel=0.03)
-        assert de == pytest.approx(ve * dt, rel=0.03)
-        assert (end.vx, end.vy) == pytest.approx((vn * 100, ve * 100), abs=5)
+        # direction exact; ArduCopter tracks the speed exactly at steady state (3 % covers a
+        # late tick or two), PX4's velocity loop against drag is slow (70-95 % here, as on
+        # real PX4 SIH: test_mock_kinematics pins it)
+        assert math.atan2(de, dn) == pytest.approx(math.atan2(ve, vn), abs=0.03)
+        ratio = math.hypot(dn, de) / (math.hypot(vn, ve) * dt)
+        if personality is Personality.ARDUCOPTER:
+            assert ratio == pytest.approx(1.0, rel=0.03)
+            assert (end.vx, end.vy) == pytest.approx((vn * 100, ve * 100), abs=5)
+        else:
+            assert 0.7 < ratio < 0.95
         assert end.relative_alt == pytest.approx(5000, abs=300)
         hb = streamed["HEARTBEAT"][-1]
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -147,6 +153,7 @@ def test_copter_guided_velocity_timeout_over_udp() -> None:
 def test_px4_offboard_loss_switches_to_hold_over_udp() -> None:
     with running_fleet(Personality.PX4) as fleet, pymavlink_client(fleet.ports[0]) as conn:
         hello(conn)
+        fleet.call(fleet.server.faults.set_param, 0, "COM_OBL_RC_ACT", 5)  # Hold, not Position
         take_off(conn, Personality.PX4, 4.0)
         stream_for(conn, 1.5, 1.0, 0.0)
         stopped = time.monotonic()
@@ -215,14 +222,14 @@ def test_gps_loss_fault_refuses_arming_over_udp() -> None:
         assert command(conn, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
         text = wait_for(
             conn,
-            lambda m: "Arming denied" in m.text,
+            lambda m: m.text.startswith("Arm"),
             "STATUSTEXT",
             3,
             every=lambda: conn.mav.command_long_send(
                 1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
             ),
         )
-        assert "fix" in text.text
+        assert text.text == "Arm: Need Position Estimate"  # ArduCopter's own words
 
 
 def test_garbage_datagrams_do_not_stop_the_mock() -> None:

@@ -18,12 +18,14 @@ from swarmctl.agent.control import (
     fence_velocity,
     force_update,
     in_network,
+    orbit_reference,
     own_cohesion,
     safe_velocity,
     separation_velocity,
+    tracking_velocity,
 )
 from swarmctl.config import load_config
-from swarmctl.core.forces import cohesion_value, coincident_direction
+from swarmctl.core.forces import circle_step_length, cohesion_value, coincident_direction
 from swarmctl.core.params import FieldBox
 from swarmctl.core.step import node_step
 from swarmctl.gossip.messages import Flag, NodeState, Role
@@ -293,3 +295,50 @@ def test_climb_rate_is_proportional_then_clamped():
     assert climb_rate(20.0, 20.0, 0.5, 3.0) == 0.0
     assert climb_rate(0.0, 50.0, 0.5, 3.0) == 3.0
     assert climb_rate(80.0, 20.0, 0.5, 3.0) == -3.0
+
+
+def test_the_orbit_reference_is_the_path_the_simulator_flies():
+    """A lone root on its circle, stepped by the VF code itself (force_update ->
+    node_step) with the position it reaches each period: at every period it sits on
+    orbit_reference's point, within the discretisation (a chord of Dist_C toward the next
+    point: under 0.5 m at R_circle 15 m over 400 periods, measured 0.46), so the agent's
+    continuous reference is the simulator's trajectory, not a different one."""
+    centre = (300.0, 300.0)
+    t0 = 1000.0
+    pos = orbit_reference(centre, (0.0, 0.0), 0.0, t0, PARAMS).point
+    for k in range(1, 400):
+        own = Own(0, 0, True, pos, centre)
+        upd = force_update(own, [], RootView(centre, None), t0 + k - 1, PARAMS, BOX, R_COMM)
+        pos = (pos[0] + upd.velocity[0] * PARAMS.dt, pos[1] + upd.velocity[1] * PARAMS.dt)
+        expected = orbit_reference(centre, (0.0, 0.0), 0.0, t0 + k, PARAMS).point
+        assert math.dist(pos, expected) < 0.5, k
+        assert math.dist(pos, centre) == pytest.approx(PARAMS.r_circle, abs=0.5)
+
+
+@given(
+    t=st.floats(0.0, 1e5),
+    drift=st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0)),
+    since=st.floats(0.0, 1.5),
+)
+def test_the_orbit_reference_moves_as_its_velocity_and_acceleration_say(t, drift, since):
+    centre, h = (100.0, -50.0), 1e-4
+    at = orbit_reference(centre, drift, since, t, PARAMS)
+    after = orbit_reference(centre, drift, since + h, t + h, PARAMS)
+    r = math.dist(at.point, (centre[0] + drift[0] * since, centre[1] + drift[1] * since))
+    assert r == pytest.approx(PARAMS.r_circle, rel=1e-9)
+    for axis in (0, 1):
+        moved = (after.point[axis] - at.point[axis]) / h
+        assert moved == pytest.approx(at.velocity[axis], abs=1e-3)
+        assert (after.velocity[axis] - at.velocity[axis]) / h == pytest.approx(
+            at.accel[axis], abs=1e-3
+        )
+    speed = math.hypot(at.velocity[0] - drift[0], at.velocity[1] - drift[1])
+    assert speed == pytest.approx(circle_step_length(PARAMS) / PARAMS.dt, rel=1e-9)
+
+
+def test_tracking_corrects_the_position_error_along_the_orbit():
+    ref = orbit_reference((0.0, 0.0), (0.0, 0.0), 0.0, 0.0, PARAMS)
+    assert tracking_velocity(ref.point, ref, 0.5) == ref.velocity  # on it: its velocity
+    behind = (ref.point[0] - 2.0, ref.point[1])
+    v = tracking_velocity(behind, ref, 0.5)
+    assert v == pytest.approx((ref.velocity[0] + 1.0, ref.velocity[1]))

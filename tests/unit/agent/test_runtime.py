@@ -315,9 +315,9 @@ def test_pilot_takeover_means_hands_off():
             calls: list[tuple[float, float, float]] = []
             original = link.set_velocity_enu
 
-            def counting(east: float, north: float, up: float) -> None:
+            def counting(east: float, north: float, up: float, accel=None) -> None:
                 calls.append((east, north, up))
-                original(east, north, up)
+                original(east, north, up, accel)
 
             link.set_velocity_enu = counting  # type: ignore[method-assign]
             await until(lambda: len(calls) >= 3, why="setpoints while monitoring")

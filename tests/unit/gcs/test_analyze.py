@@ -213,6 +213,23 @@ def test_events_for_the_flight_window(tmp_path):
     assert a.counts["counted"] == cfg.events.count and 0 < a.edr < 1
 
 
+def test_events_lie_in_the_recorded_field_and_the_flight_is_checked_against_it(tmp_path):
+    """A recording's own field (its header) places the events, wherever it lies; drones
+    flying outside it are reported (a flight scored 0.0 for having flown elsewhere)."""
+    cfg = load_config("configs/live.yaml")
+    field = (1000.0, -200.0, 1300.0, 100.0)
+    ev = events_for(cfg, EventModel.STATIC, 0, 0.0, 60.0, field=field)
+    assert (ev.origin[:, 0] >= 1000).all() and (ev.origin[:, 0] <= 1300).all()
+    assert (ev.origin[:, 1] >= -200).all() and (ev.origin[:, 1] <= 100).all()
+    base = events_for(cfg, EventModel.STATIC, 0, 0.0, 60.0)  # the same draws, scaled
+    np.testing.assert_allclose(ev.origin - (1000.0, -200.0), base.origin * 300.0 / 600.0)
+    inside = analyze(mover(root(Flight(tmp_path / "in.jsonl"))).read(), EVENTS)
+    assert inside.in_field == 1.0
+    far = Flight(tmp_path / "far.jsonl").drone(0, SPAN, (9e6, 9e6), role=Role.ROOT)
+    outside = analyze(far.drone(1, SPAN, (50.0, 50.0)).read(), EVENTS)
+    assert outside.in_field == pytest.approx(0.5) and outside.to_dict()["in_field"] == 0.5
+
+
 def test_plot_writes_a_png(tmp_path):
     f = mover(root(Flight(tmp_path / "f.jsonl")))
     a = analyze(f.read(), EVENTS)

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from swarmctl.geo import GeoOrigin
+from swarmctl.geo import Enu, GeoOrigin
 from swarmctl.vehicle.link import SCHEMES, Broadcast, SetpointGuard, open_link
 from swarmctl.vehicle.types import (
     CommandDenied,
@@ -30,30 +30,44 @@ class Clock:
 def test_guard_clamps_speed_and_climb_keeping_the_direction():
     guard = SetpointGuard(SETTINGS, Clock())
     guard.set(30.0, 40.0, -9.0)  # 50 m/s at 53 deg, diving at 9 m/s
-    e, n, u = guard.current()
+    e, n, u = guard.current().velocity
     assert math.hypot(e, n) == pytest.approx(15.0) and e / n == pytest.approx(0.75)
     assert u == -3.0
     guard.set(3.0, 4.0, 1.0)  # within limits: untouched
-    assert guard.current() == (3.0, 4.0, 1.0)
+    assert guard.current().velocity == (3.0, 4.0, 1.0)
     with pytest.raises(ValueError, match="finite"):
         guard.set(math.inf, 0.0, 0.0)
-    assert guard.current() == (3.0, 4.0, 1.0)  # a bad value does not replace a good one
+    assert guard.current().velocity == (3.0, 4.0, 1.0)  # a bad value does not replace a good one
+
+
+def test_guard_clamps_the_feed_forward_and_drops_it_with_the_velocity():
+    clock = Clock()
+    guard = SetpointGuard(SETTINGS, clock)
+    guard.set(1.0, 0.0, 0.0)
+    assert guard.current().accel is None  # velocity only
+    guard.set(1.0, 0.0, 0.5, accel=Enu(0.0, 30.0, 4.0))
+    sp = guard.current()
+    assert sp.accel == (0.0, SETTINGS.max_accel_m_s2, 0.0)  # horizontal only, clamped
+    with pytest.raises(ValueError, match="finite"):
+        guard.set(1.0, 0.0, 0.0, accel=Enu(math.nan, 0.0, 0.0))
+    clock.now += SETTINGS.setpoint_timeout_s + 0.01
+    assert guard.current() == SetpointGuard.ZERO and guard.current().accel is None
 
 
 def test_guard_falls_back_to_zero_when_the_controller_goes_quiet():
     clock = Clock()
     guard = SetpointGuard(SETTINGS, clock)
-    assert guard.current() == (0.0, 0.0, 0.0)  # nothing set yet: zero
+    assert guard.current().velocity == (0.0, 0.0, 0.0)  # nothing set yet: zero
     guard.set(5.0, 0.0, 0.0)
     clock.now += SETTINGS.setpoint_timeout_s
-    assert guard.current() == (5.0, 0.0, 0.0)  # exactly at the timeout: still fresh
+    assert guard.current().velocity == (5.0, 0.0, 0.0)  # exactly at the timeout: still fresh
     clock.now += 0.01
     stale_before = guard.stale_periods
-    assert guard.current() == (0.0, 0.0, 0.0) and guard.stale_periods == stale_before + 1
+    assert guard.current().velocity == (0.0, 0.0, 0.0) and guard.stale_periods == stale_before + 1
     guard.set(1.0, 1.0, 0.0)  # a live controller takes over again at once
-    assert guard.current() == (1.0, 1.0, 0.0)
+    assert guard.current().velocity == (1.0, 1.0, 0.0)
     guard.reset()
-    assert guard.current() == (0.0, 0.0, 0.0)
+    assert guard.current().velocity == (0.0, 0.0, 0.0)
 
 
 def test_broadcast_keeps_the_newest_for_slow_readers_and_ends_on_close():

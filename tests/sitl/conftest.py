@@ -1,0 +1,30 @@
+"""The SITL tests fly real autopilots when they are given (tests/sitl/autopilots.py);
+without them they skip and say how to enable them."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.sitl.autopilots import ARDUCOPTER_ENV, PX4_ENV, arducopter_binary, px4_root
+
+
+@pytest.fixture(scope="session")
+def arducopter() -> object:
+    binary = arducopter_binary()
+    if binary is None:
+        pytest.skip(
+            f"real ArduCopter SITL not given: set {ARDUCOPTER_ENV}=/path/to/arducopter (with"
+            " copter.parm beside it; .ci/run uses ../shared/sitl/arducopter)"
+        )
+    return binary
+
+
+@pytest.fixture(scope="session")
+def px4() -> object:
+    root = px4_root()
+    if root is None:
+        pytest.skip(
+            f"real PX4 SITL not given: set {PX4_ENV}=/path/to/px4-tree (bin/px4, etc/,"
+            " commands.txt; .ci/run uses ../shared/px4)"
+        )
+    return root

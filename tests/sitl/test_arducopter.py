@@ -1,0 +1,114 @@
+"""Real ArduCopter (SITL, ../shared/sitl): three copters, each flown by its own
+``swarmctl agent`` process (drone 2 with ``auto_takeoff``), judged on what each copter
+reports on its second link (SERIAL1). The agents start with the copters, so they meet
+the EKF still settling: ``gcs takeoff --all`` at the first ``on_ground`` must succeed;
+then the lattice and orbits, a relocation followed, a SIGKILLed agent's copter braking on
+GUID_TIMEOUT (set by the agent), a restarted agent rejoining, landing."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from tests.sitl import scenario
+from tests.sitl.autopilots import ArduCopterFleet, observing
+from tests.sitl.flight import REPO, SitlFlight, homes, wait
+
+pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
+N = 3
+OVERRIDES = {"agent.altitude_m": 10, "agent.layer_step_m": 2, "agent.layers": 3,
+             "gossip.fleet": "sitl-copter"}
+MEASURED = scenario.Measured()
+
+
+@pytest.fixture(scope="module")
+def fleet(arducopter):
+    with ArduCopterFleet(arducopter, homes(N)) as copters:
+        urls = [copters.observer_url(i) for i in range(N)]
+        with observing(urls) as obs:
+            vehicles = [copters.agent_url(i) for i in range(N)]
+            auto = {2: {"agent.auto_takeoff": True}}
+            with SitlFlight(vehicles, obs, [1, 2, 3], OVERRIDES, auto) as flight:
+                flight.booted_at = copters.started_at
+                flight.recording, _ = flight.record()
+                try:
+                    yield flight
+                finally:
+                    print(f"\nArduCopter: {MEASURED}")
+                    for i in range(N):
+                        print(f"--- agent {i} log tail ---\n{flight.log(f'agent{i}')[-3000:]}")
+
+
+def test_takeoff_at_the_first_on_ground_and_auto_takeoff(fleet):
+    MEASURED.boot_to_takeoff_s = scenario.takeoff_at_first_on_ground(
+        fleet, fleet.booted_at, timeout_s=150
+    )
+    scenario.climbed(fleet, 9.0, timeout_s=60)
+    drone2 = fleet.observer.vehicle(3)  # auto_takeoff: armed by its own agent, before the GCS
+    others = [fleet.observer.vehicle(s).armed_at for s in (1, 2)]
+    assert drone2.armed and drone2.armed_at <= min(others) + 5.0
+
+
+def test_lattice_forms_and_orbits_keep_their_radius_and_speed(fleet):
+    scenario.all_monitoring(fleet, timeout_s=60)
+    MEASURED.orbits = scenario.lattice_and_orbits(fleet, timeout_s=150)
+
+
+def test_relocation_is_followed(fleet):
+    start = np.mean([scenario.orbits(fleet, scenario.lap_s(fleet))[i].centre for i in range(N)], 0)
+    status = fleet.status()
+    root = next(n for n in status["networks"] if n["channel"] == 0)["root"]
+    centre = next(d for d in status["drones"] if d["id"] == root)
+    to = (centre["cx"] - 25.0, centre["cy"])  # the root's centre, 25 m west
+    done = fleet.gcs("relocate", "--channel", "0", "--to", f"{to[0]},{to[1]}")
+    assert done.returncode == 0, done.stdout + done.stderr
+
+    def moved() -> bool:
+        now = np.mean([o.centre for o in scenario.orbits(fleet, scenario.lap_s(fleet))], 0)
+        return start[0] - now[0] >= 20.0 and abs(now[1] - start[1]) < 10.0
+
+    wait(moved, 120, "the network's orbits moved 20+ m west", step_s=3.0)
+
+
+def test_a_killed_agent_brakes_on_guid_timeout(fleet):
+    MEASURED.stop = scenario.killed_agent_stops(fleet, 1, stopped_within_s=3.5)
+    v = fleet.observer.vehicle(2)
+    assert v.custom_mode == 4 and v.armed  # still GUIDED, stopped: the timeout, not a failsafe
+
+
+def test_a_restarted_agent_rejoins(fleet):
+    scenario.rejoins(fleet, 1, timeout_s=90)
+
+
+def test_lands(fleet):
+    scenario.lands(fleet, timeout_s=120)
+    assert all(math.isfinite(fleet.observer.vehicle(s).armed_at) for s in (1, 2, 3))
+    assert time.monotonic() - fleet.booted_at < 600
+
+
+def test_the_recorded_flight_is_scored_on_its_own_field_and_time(fleet):
+    """``swarmctl analyze`` of this flight's recording: events drawn over the recorded
+    flight's own time span and field (the header's), the drones inside that field."""
+    recorder = fleet.agents.pop(-1)
+    recorder.send_signal(signal.SIGINT)
+    recorder.wait(15)
+    done = subprocess.run(
+        [sys.executable, "-m", "swarmctl.cli", "analyze", str(fleet.recording),
+         "--events-model", "static", "--seed", "0", "--json", "--config", str(fleet.config)],
+        capture_output=True, text=True, timeout=120, cwd=REPO,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    print(f"\nArduCopter flight scored: {result}")
+    assert result["in_field"] > 0.9  # the fleet origin puts the homes in the field
+    assert result["counts"]["counted"] >= 50  # events over the flight's own time span
+    assert result["drones"] == N and result["duration_s"] > 60

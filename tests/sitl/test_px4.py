@@ -1,0 +1,89 @@
+"""Real PX4 (SITL with SIH, ../shared/px4): three drones, each flown by its own
+``swarmctl agent`` process, once over the pymavlink adapter and once over MAVSDK; judged
+on PX4's own GCS link. Take-off at the first ``on_ground``, the lattice and orbits
+(R_circle and the orbit speed within 10%), a SIGKILLed agent leaving a hovering drone
+(COM_OBL_RC_ACT set to Hold by the agent), a restarted agent rejoining, landing, and
+taking off again after the landing.
+
+The two fleets fly one after the other: flown at once, six PX4 instances and six agents
+starve this 2-core machine (take-off took 35-40 s instead of 10-16, orbits degraded)."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import pytest
+
+from swarmctl.vehicle.modes import Px4Auto, Px4Main, px4_custom_mode
+from tests.sitl import scenario
+from tests.sitl.autopilots import Px4Fleet, observing
+from tests.sitl.flight import SitlFlight, homes, wait
+
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
+N = 3
+HOLD = px4_custom_mode(Px4Main.AUTO, Px4Auto.LOITER)
+OVERRIDES = {"agent.altitude_m": 10, "agent.layer_step_m": 2, "agent.layers": 3}
+MEASURED: dict[str, scenario.Measured] = {}
+
+
+@pytest.fixture(scope="module", params=["pymavlink", "mavsdk"])
+def fleet(request, px4):
+    adapter = request.param
+    with Px4Fleet(px4, homes(N)) as autopilots, observing([Px4Fleet.observer_url]) as obs:
+        vehicles = [autopilots.agent_url(i, adapter) for i in range(N)]
+        sysids = [autopilots.first_instance + i + 1 for i in range(N)]
+        overrides = {**OVERRIDES, "gossip.fleet": f"sitl-px4-{adapter}"}
+        with SitlFlight(vehicles, obs, sysids, overrides) as flight:
+            flight.adapter, flight.booted_at = adapter, autopilots.started_at
+            MEASURED[adapter] = scenario.Measured()
+            try:
+                yield flight
+            finally:
+                print(f"\nPX4 {adapter}: {MEASURED[adapter]}")
+                for i in range(N):
+                    print(f"--- agent {i} log tail ---\n{flight.log(f'agent{i}')[-2000:]}")
+
+
+def test_takeoff_at_the_first_on_ground(fleet):
+    took = scenario.takeoff_at_first_on_ground(fleet, fleet.booted_at, timeout_s=90)
+    MEASURED[fleet.adapter].boot_to_takeoff_s = took
+    scenario.climbed(fleet, 9.0, timeout_s=60)
+
+
+def test_lattice_forms_and_orbits_keep_their_radius_and_speed(fleet):
+    scenario.all_monitoring(fleet, timeout_s=60)
+    MEASURED[fleet.adapter].orbits = scenario.lattice_and_orbits(fleet, timeout_s=150)
+
+
+def test_a_killed_agent_leaves_a_hovering_drone(fleet):
+    # PX4's Hold brakes from 5 m/s to ~1 m/s in 2.5 s, then its velocity integrator
+    # (wound up against SIH's drag) unwinds slowly: below 0.5 m/s after 4-6 s (measured)
+    stop = scenario.killed_agent_stops(fleet, 1, stopped_within_s=6.5)
+    MEASURED[fleet.adapter].stop = stop
+    v = fleet.observer.vehicle(fleet.sysids[1])
+    assert v.custom_mode == HOLD, v.modes[-3:]  # PX4's offboard-loss action: Hold
+    # hovering, not sinking (PX4's default action, Position mode without RC, sinks at
+    # 0.7-0.85 m/s): the altitude kept over 6 s, judged on medians (PX4 SIH's reported
+    # altitude has +-1 m steps lasting a few tenths of a second)
+    time.sleep(6.0)
+    later = fleet.track(1, time.monotonic() - 6.0)
+    first = statistics.median(s.rel_alt_m for s in later if s.t < later[0].t + 2.0)
+    last = statistics.median(s.rel_alt_m for s in later if s.t > later[-1].t - 2.0)
+    assert abs(last - first) < 1.0, (first, last)
+    assert later[-1].speed_h < 0.5
+
+
+def test_a_restarted_agent_rejoins(fleet):
+    scenario.rejoins(fleet, 1, timeout_s=90)
+
+
+def test_lands(fleet):
+    scenario.lands(fleet, timeout_s=90)
+
+
+def test_takes_off_again_after_landing(fleet):
+    done = fleet.gcs("takeoff", "--all", timeout_s=120)
+    assert done.returncode == 0, f"takeoff --all: {done.stdout} {done.stderr}"
+    scenario.climbed(fleet, 9.0, timeout_s=60)
+    wait(lambda: set(fleet.phases().values()) <= {"joining", "monitoring"}, 60, "flying again")
