@@ -154,23 +154,25 @@ async def takeoff(agent: Agent) -> None:
     try:
         await arm_with_retries(agent)
         await link.takeoff(agent.settings.layer_altitude(agent.node_id))
+        agent.took_off = True
+        await resume(agent)
     except BaseException as err:
         tel = link.latest
+        cancelled = isinstance(err, asyncio.CancelledError)
         if tel is not None and is_airborne(tel):
+            # up, but not (yet) in velocity control: hover; the supervisor enters it again
             agent.took_off = True
             agent.hold_reason = "takeoff failed"
             agent.set_phase(Phase.HOLDING)
-            if not isinstance(err, asyncio.CancelledError):
+            if not cancelled:
                 with contextlib.suppress(Exception):
                     await asyncio.wait_for(link.hold(), BEST_EFFORT_S)
         else:
             agent.set_phase(Phase.ON_GROUND)
-            if not isinstance(err, asyncio.CancelledError):
+            if not cancelled:
                 with contextlib.suppress(Exception):  # do not leave it armed on the ground
                     await asyncio.wait_for(link.disarm(), BEST_EFFORT_S)
         raise
-    agent.took_off = True
-    await resume(agent)
 
 
 async def resume(agent: Agent) -> None:

@@ -45,6 +45,7 @@ _log = logging.getLogger(__name__)
 LOG_EVERY_S = 10.0
 # holds the agent entered on its way (back) into velocity control: retried until it is in
 REJOIN_HOLDS = frozenset({"takeoff failed", "link restored", "autopilot failsafe"})
+ENTRY_MODES = frozenset({FlightMode.HOLD, FlightMode.GUIDED, FlightMode.TAKEOFF})
 
 
 class Agent:
@@ -340,6 +341,10 @@ class Agent:
             return False
         if self.phase in VF_PHASES:
             return not self.link.streaming
+        if self.phase is Phase.HOLDING and self.hold_reason in REJOIN_HOLDS:
+            # on its way into velocity control: where a take-off, a failed entry or the
+            # autopilot's failsafe left it (known limit: a pilot's hold looks the same)
+            return tel.mode not in ENTRY_MODES and not ops.chosen_by_failsafe(tel)
         expected = {
             Phase.HOLDING: {FlightMode.HOLD},
             Phase.RETURNING: {FlightMode.RTL, FlightMode.LAND},

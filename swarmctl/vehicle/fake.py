@@ -9,8 +9,9 @@ the test calls ``step(dt_s)`` (otherwise its own task steps it in real time afte
 changes it later). ``failsafe=unset`` reports the autopilot failsafe parameters as not
 set (and refuses to set them); ``px4=1`` returns to GUIDED (OFFBOARD) on disarm, as PX4
 does after a landing. The ``failsafe`` and ``rc_link`` attributes are what its telemetry
-reports. It flies the guarded setpoint exactly (no lag) and climbs at max_climb_m_s. ``cut(True)`` silences it as a lost radio would: not ``healthy``, not
-``streaming``, no telemetry (``latest`` keeps the last snapshot), commands time out; the
+reports. It flies the guarded setpoint exactly (no lag) and climbs at max_climb_m_s.
+``cut(True)`` silences it as a lost radio would: not ``healthy``, not ``streaming``, no
+telemetry (``latest`` keeps the last snapshot), commands time out; the
 vehicle itself keeps flying. ``cut(False)`` brings it back.
 """
 
