@@ -1,6 +1,7 @@
 """``swarmctl agent`` as its own process: it flies, and when it is SIGKILLed the autopilot's
-failsafe stops the drone (PX4: offboard loss -> Hold after COM_OF_LOSS_T = 1 s; ArduCopter:
-the GUIDED velocity timeout, 3 s). Also its one-line errors for bad input."""
+failsafe, set by the agent at connect, stops the drone (PX4: offboard loss -> Hold,
+COM_OF_LOSS_T 0.5 s and COM_OBL_RC_ACT 5; ArduCopter: the GUIDED velocity timeout,
+GUID_TIMEOUT 0.4 s). Also its one-line errors for bad input."""
 
 from __future__ import annotations
 
@@ -85,15 +86,18 @@ def test_a_killed_agent_process_leaves_the_drone_to_its_failsafe(live_config, ro
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
         killed = time.monotonic()
-        if personality is Personality.PX4:  # offboard loss > 1 s: Hold
+        param = lambda name: fleet.call(lambda: vehicle().params.get(name))  # noqa: E731
+        if personality is Personality.PX4:  # offboard loss after 0.5 s: Hold
+            assert (param("COM_OF_LOSS_T"), param("COM_OBL_RC_ACT")) == (0.5, 5)  # the agent's
             mode = lambda: vehicle().rules.mode_name(vehicle().custom_mode)  # noqa: E731
             while "LOITER" not in fleet.call(mode):
-                assert time.monotonic() - killed < 1.0 + 3.0
+                assert time.monotonic() - killed < 0.5 + 3.0
                 time.sleep(0.1)
             assert fleet.call(lambda: vehicle().failsafe) == "offboard signal lost"
-        else:  # GUIDED velocity timeout (3 s): the copter stops
+        else:  # GUIDED velocity timeout (0.4 s, set by the agent): the copter stops
+            assert param("GUID_TIMEOUT") == pytest.approx(0.4)
             while fleet.call(speed) > 0.3:
-                assert time.monotonic() - killed < 3.0 + 3.0
+                assert time.monotonic() - killed < 0.4 + 3.0
                 time.sleep(0.1)
     finally:
         if proc.poll() is None:

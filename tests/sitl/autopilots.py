@@ -171,9 +171,27 @@ class Observer:
             v.texts.append((now, msg.text))
 
 
+@dataclass
+class _Instances:
+    """Autopilot processes started together in one temporary folder; all ended on exit."""
+
+    procs: list[subprocess.Popen] = field(default_factory=list, kw_only=True)
+    started_at: float = field(default=math.nan, kw_only=True)
+    _dir: tempfile.TemporaryDirectory[str] | None = field(default=None, kw_only=True)
+    _own_group = False  # each process leads its own group (PX4 forks helpers)
+
+    def __exit__(self, *exc: object) -> None:
+        for p in self.procs:
+            _stop(p, group=self._own_group)
+        self.procs = []
+        if self._dir is not None:
+            self._dir.cleanup()
+            self._dir = None
+
+
 # --- ArduCopter SITL ---------------------------------------------------------------------
 @dataclass
-class ArduCopterFleet:
+class ArduCopterFleet(_Instances):
     """``count`` ArduCopter SITL instances (-I i, --sysid i + 1), started together.
     Instance i serves the agent on TCP 5760 + 10 i (SERIAL0) and an observer on
     5762 + 10 i (SERIAL1)."""
@@ -182,9 +200,6 @@ class ArduCopterFleet:
     homes: Sequence[tuple[float, float, float]]  # lat, lon, alt AMSL
     extra_params: dict[str, float] = field(default_factory=dict)
     first_instance: int = 0
-    procs: list[subprocess.Popen] = field(default_factory=list)
-    started_at: float = math.nan
-    _dir: tempfile.TemporaryDirectory[str] | None = None
 
     def agent_url(self, i: int) -> str:
         return f"tcp:127.0.0.1:{5760 + 10 * (self.first_instance + i)}"
@@ -217,14 +232,6 @@ class ArduCopterFleet:
             raise
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        for p in self.procs:
-            _stop(p)
-        self.procs = []
-        if self._dir is not None:
-            self._dir.cleanup()
-            self._dir = None
-
 
 # --- PX4 SITL (SIH) ----------------------------------------------------------------------
 def px4_private_root(shared: Path, into: Path) -> Path:
@@ -247,7 +254,7 @@ def px4_private_root(shared: Path, into: Path) -> Path:
 
 
 @dataclass
-class Px4Fleet:
+class Px4Fleet(_Instances):
     """``count`` PX4 SITL instances with SIH (instance i: MAV_SYS_ID i + 1; it sends its
     offboard link from UDP 14580 + i to 127.0.0.1:14540 + i and its GCS link from
     18570 + i to 127.0.0.1:14550, one port for all)."""
@@ -256,9 +263,7 @@ class Px4Fleet:
     homes: Sequence[tuple[float, float, float]]
     params: dict[str, float] = field(default_factory=dict)  # PX4_PARAM_<NAME> at boot
     first_instance: int = 0
-    procs: list[subprocess.Popen] = field(default_factory=list)
-    started_at: float = math.nan
-    _dir: tempfile.TemporaryDirectory[str] | None = None
+    _own_group = True
 
     def port(self, i: int) -> int:
         return 14540 + self.first_instance + i
@@ -295,14 +300,6 @@ class Px4Fleet:
             self.__exit__()
             raise
         return self
-
-    def __exit__(self, *exc: object) -> None:
-        for p in self.procs:
-            _stop(p, group=True)
-        self.procs = []
-        if self._dir is not None:
-            self._dir.cleanup()
-            self._dir = None
 
 
 @contextlib.contextmanager

@@ -8,23 +8,23 @@ import pytest
 from tests.sitl.autopilots import ARDUCOPTER_ENV, PX4_ENV, arducopter_binary, px4_root
 
 
+def _given(found: object, how: str) -> object:
+    if found is None:
+        pytest.skip(how)
+    return found
+
+
 @pytest.fixture(scope="session")
 def arducopter() -> object:
-    binary = arducopter_binary()
-    if binary is None:
-        pytest.skip(
-            f"real ArduCopter SITL not given: set {ARDUCOPTER_ENV}=/path/to/arducopter (with"
-            " copter.parm beside it; .ci/run uses ../shared/sitl/arducopter)"
-        )
-    return binary
+    return _given(arducopter_binary(), (
+        f"real ArduCopter SITL not given: set {ARDUCOPTER_ENV}=/path/to/arducopter (with"
+        " copter.parm beside it; .ci/run uses ../shared/sitl/arducopter)"
+    ))  # fmt: skip
 
 
 @pytest.fixture(scope="session")
 def px4() -> object:
-    root = px4_root()
-    if root is None:
-        pytest.skip(
-            f"real PX4 SITL not given: set {PX4_ENV}=/path/to/px4-tree (bin/px4, etc/,"
-            " commands.txt; .ci/run uses ../shared/px4)"
-        )
-    return root
+    return _given(px4_root(), (
+        f"real PX4 SITL not given: set {PX4_ENV}=/path/to/px4-tree (bin/px4, etc/,"
+        " commands.txt; .ci/run uses ../shared/px4)"
+    ))  # fmt: skip

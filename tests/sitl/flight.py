@@ -152,6 +152,11 @@ class SitlFlight:
         path = self.folder / f"{name}.log"
         return path.read_text(errors="replace") if path.exists() else ""
 
+    def print_logs(self, title: str, tail_chars: int = 2000) -> None:
+        """The agents' log tails (pytest shows them for a failed module)."""
+        for i in range(len(self.vehicles)):
+            print(f"--- {title} agent {i} log tail ---\n{self.log(f'agent{i}')[-tail_chars:]}")
+
     # --- agents ------------------------------------------------------------------------
     def start_agent(self, i: int) -> None:
         sets = [f"{k}={json.dumps(v)}" for k, v in self.agent_overrides.get(i, {}).items()]

@@ -43,8 +43,7 @@ def fleet(arducopter):
                     yield flight
                 finally:
                     print(f"\nArduCopter: {MEASURED}")
-                    for i in range(N):
-                        print(f"--- agent {i} log tail ---\n{flight.log(f'agent{i}')[-3000:]}")
+                    flight.print_logs("ArduCopter")
 
 
 def test_takeoff_at_the_first_on_ground_and_auto_takeoff(fleet):

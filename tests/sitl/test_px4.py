@@ -41,8 +41,7 @@ def fleet(request, px4):
                 yield flight
             finally:
                 print(f"\nPX4 {adapter}: {MEASURED[adapter]}")
-                for i in range(N):
-                    print(f"--- agent {i} log tail ---\n{flight.log(f'agent{i}')[-2000:]}")
+                flight.print_logs(f"PX4 {adapter}")
 
 
 def test_takeoff_at_the_first_on_ground(fleet):
