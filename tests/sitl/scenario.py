@@ -152,18 +152,30 @@ def rejoins(flight: SitlFlight, i: int, timeout_s: float) -> None:
 
 
 def lands(flight: SitlFlight, timeout_s: float) -> None:
+    """``gcs land --all``: every autopilot reports itself disarmed and still near home's
+    altitude (a disarmed multicopter is on the ground unless it falls; the 1.5 m allows
+    the barometer's drift over a flight), and every agent says ``on_ground``."""
     done = flight.gcs("land", "--all", timeout_s=120)
     assert done.returncode == 0, f"land --all: {done.stdout} {done.stderr}"
 
+    def state() -> list[tuple[bool, float, float] | None]:
+        out = []
+        for i, sysid in enumerate(flight.sysids):
+            last = flight.track(i)
+            armed = flight.observer.vehicle(sysid).armed
+            out.append((armed, round(last[-1].rel_alt_m, 2), last[-1].vd) if last else None)
+        return out
+
     def down() -> bool:
         return all(
-            not flight.observer.vehicle(sysid).armed
-            and flight.track(i)
-            and flight.track(i)[-1].rel_alt_m < 0.5
-            for i, sysid in enumerate(flight.sysids)
+            s is not None and not s[0] and s[1] < 1.5 and abs(s[2]) < 0.3 for s in state()
         )
 
-    wait(down, timeout_s, "every vehicle landed and disarmed")
+    try:
+        wait(down, timeout_s, "every vehicle landed and disarmed")
+    except AssertionError as err:
+        raise AssertionError(f"{err}; (armed, rel_alt_m, vd) {state()}, "
+                             f"phases {flight.phases()}") from None  # fmt: skip
     n = len(flight.vehicles)
     wait(
         lambda: list(flight.phases().values()).count("on_ground") == n,

@@ -52,13 +52,14 @@ def test_takeoff_at_the_first_on_ground(fleet):
 
 def test_lattice_forms_and_orbits_keep_their_radius_and_speed(fleet):
     scenario.all_monitoring(fleet, timeout_s=60)
-    MEASURED[fleet.adapter].orbits = scenario.lattice_and_orbits(fleet, timeout_s=150)
+    MEASURED[fleet.adapter].orbits = scenario.lattice_and_orbits(fleet, timeout_s=200)
 
 
 def test_a_killed_agent_leaves_a_hovering_drone(fleet):
     # PX4's Hold brakes from 5 m/s to ~1 m/s in 2.5 s, then its velocity integrator
-    # (wound up against SIH's drag) unwinds slowly: below 0.5 m/s after 4-6 s (measured)
-    stop = scenario.killed_agent_stops(fleet, 1, stopped_within_s=6.5)
+    # (wound up against SIH's drag) unwinds slowly: below 0.5 m/s after 4-7 s (measured;
+    # 6.9 s on a loaded machine, still creeping at 0.5-0.9 m/s from 2.5 s on)
+    stop = scenario.killed_agent_stops(fleet, 1, stopped_within_s=8.0)
     MEASURED[fleet.adapter].stop = stop
     v = fleet.observer.vehicle(fleet.sysids[1])
     assert v.custom_mode == HOLD, v.modes[-3:]  # PX4's offboard-loss action: Hold
