@@ -46,8 +46,9 @@ import zenoh
 
 from swarmctl.gossip.keys import Keys
 from swarmctl.gossip.messages import NodeState, Role, decode, encode
-from swarmctl.gossip.node import GossipNode, GossipSettings
+from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey, Signer, Verifier
+from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import (
     Deliver,
     Handle,

@@ -4,7 +4,7 @@
                                     [--profile] [--sharding auto|on|off] [--quick]
 
 Each fleet size runs in a fresh child process (this script with ``--child N``), so memory
-and thread CPU start clean: ``LocalFleet`` (swarmctl/agent/local_fleet.py) opens a Zenoh
+and thread CPU start clean: ``LocalFleet`` (swarmctl/local_fleet.py) opens a Zenoh
 router on 127.0.0.1, the sitl_mock fleet on a thread of its own, N agents on this
 process's event loop (each with its own Zenoh client session and pymavlink link) and an
 observer GossipNode; configs/live.yaml with ``agent.auto_takeoff`` and a 10 m layer.
@@ -124,7 +124,7 @@ def live_config(sharding: str | None):  # -> swarmctl.config.Config
 
 def mock_only(size: int) -> dict[str, float]:
     """RSS growth of a sitl_mock fleet of ``size`` alone, no clients (for the split)."""
-    import swarmctl.agent.local_fleet  # noqa: F401 - the same imports as a fleet run
+    import swarmctl.local_fleet  # noqa: F401 - the same imports as a fleet run
     from sitl_mock.fleet import FleetConfig
     from sitl_mock.modes import Personality
     from sitl_mock.server import FleetThread, MockServer
@@ -143,8 +143,8 @@ def mock_only(size: int) -> dict[str, float]:
 async def child(
     size: int, window: float, deadline: float, profile_s: float, sharding: str | None
 ) -> dict[str, object]:
-    from swarmctl.agent.local_fleet import LocalFleet
     from swarmctl.agent.runtime import Phase
+    from swarmctl.local_fleet import LocalFleet
 
     cfg = live_config(sharding)
     dt = cfg.vf_params().dt

@@ -20,7 +20,7 @@ from msgspec import Meta
 
 from swarmctl.agent.settings import AgentSettings, FleetSettings
 from swarmctl.core.params import FieldBox, VFParams
-from swarmctl.gossip.node import GossipSettings
+from swarmctl.gossip.settings import GossipSettings
 from swarmctl.vehicle.types import LinkOptions
 
 Positive = Annotated[float, Meta(gt=0)]

@@ -12,8 +12,8 @@ from typing import TypeVar
 
 import numpy as np
 
-from swarmctl.agent.local_fleet import LocalFleet
 from swarmctl.gossip.messages import Action, Command
+from swarmctl.local_fleet import LocalFleet
 
 T = TypeVar("T")
 

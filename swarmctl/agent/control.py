@@ -14,13 +14,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from swarmctl.core.forces import circle_step_length, cohesion_value, coincident_direction
+from swarmctl.core.forces import circle_step_length, coincident_direction
 from swarmctl.core.params import FieldBox, VFParams
-from swarmctl.core.step import node_step
-from swarmctl.gossip.messages import Flag, NodeState, Role
+from swarmctl.core.step import Heard, OwnRole, node_step
+from swarmctl.gossip.messages import Flag, NodeState, Role, in_network
 
-# a neighbour announcing any of these is not part of the network's forces
-NOT_IN_NETWORK = Flag.LEAVING | Flag.VEHICLE_LINK_LOST | Flag.ON_GROUND
 Vec2 = tuple[float, float]
 
 
@@ -53,19 +51,6 @@ class ForceUpdate(NamedTuple):
     neighbours: int  # rows of its channel within R_comm that counted
 
 
-def in_network(state: NodeState) -> bool:
-    return not (state.flags & NOT_IN_NETWORK)
-
-
-def own_cohesion(own: Own, root: RootView, params: VFParams) -> float:
-    rc = np.array([root.centre if root.centre is not None else (math.nan, math.nan)])
-    return float(
-        cohesion_value(
-            np.array([own.centre]), rc, np.array([own.is_root]), params.c_max, params.d_max
-        )[0]
-    )
-
-
 def force_update(
     own: Own,
     heard: Sequence[NodeState],
@@ -92,38 +77,20 @@ def force_update(
     for r, s in enumerate(rows, start=1):
         ids[r], pos[r], centre[r], channel[r] = s.id, s.pos, s.centre, s.channel
         cohesion[r], alive[r] = s.cohesion, in_network(s)
-    root_centre = np.array(root.centre if root.centre is not None else own.centre, dtype=float)
-    root_target = np.array(root.target if root.target is not None else (math.nan, math.nan))
-    step = node_step(
-        ids,
-        pos,
-        centre,
-        channel,
-        cohesion,
-        alive,
-        own.is_root,
-        root_centre,
-        root_target,
-        t,
-        params,
-        box,
-        r_comm,
-    )
-    counted = sum(
-        1
-        for s in rows
-        if s.channel == own.channel and in_network(s) and math.dist(s.pos, own.pos) <= r_comm
-    )
-    vx = (step.pos[0, 0] - own.pos[0]) / params.dt
-    vy = (step.pos[0, 1] - own.pos[1]) / params.dt
+    role = OwnRole(own.is_root, root.centre if root.centre is not None else own.centre,
+                   root.target)  # fmt: skip
+    step = node_step(Heard(ids, pos, centre, channel, cohesion, alive), role, t, params, box,
+                     r_comm)  # fmt: skip
+    vx = (step.pos[0] - own.pos[0]) / params.dt
+    vy = (step.pos[1] - own.pos[1]) / params.dt
     return ForceUpdate(
         velocity=clamp_speed((vx, vy), params.s_max),
-        centre=(float(step.centre[0, 0]), float(step.centre[0, 1])),
-        cohesion=own_cohesion(own, root, params),
-        f_circle=_vec(step.f_circle[0]),
-        f_formation=_vec(step.f_formation[0]),
-        f_cohesion=_vec(step.f_cohesion[0]),
-        neighbours=counted,
+        centre=_vec(step.centre),
+        cohesion=step.cohesion,
+        f_circle=_vec(step.f_circle),
+        f_formation=_vec(step.f_formation),
+        f_cohesion=_vec(step.f_cohesion),
+        neighbours=step.neighbours,
     )
 
 

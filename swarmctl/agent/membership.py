@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarmctl.agent.control import Vec2, in_network
+from swarmctl.agent.control import Vec2
 from swarmctl.core.network import elect_root
-from swarmctl.gossip.messages import Flag, NodeState, Role, RootBeacon
+from swarmctl.gossip.messages import Flag, NodeState, Role, RootBeacon, in_network
 
 ELECTION_RESOLUTION = 0.1  # C rounded to this before comparing; among equals the lowest id wins
 

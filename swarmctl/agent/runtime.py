@@ -26,7 +26,6 @@ from swarmctl.agent.control import (
     Vec2,
     climb_rate,
     force_update,
-    in_network,
     orbit_reference,
     role_of,
     safe_velocity,
@@ -36,7 +35,7 @@ from swarmctl.agent.membership import Membership
 from swarmctl.agent.phases import AIRBORNE, VF_PHASES, LoopStats, Phase
 from swarmctl.config import Config
 from swarmctl.geo import Enu
-from swarmctl.gossip.messages import Ack, Command, ControlTrace, Flag, NodeState
+from swarmctl.gossip.messages import Ack, Command, ControlTrace, Flag, NodeState, in_network
 from swarmctl.gossip.node import GossipNode
 from swarmctl.vehicle.link import VehicleLink
 from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
@@ -57,16 +56,17 @@ class Agent:
         config: Config,
         clock: Callable[[], float] = time.time,
         reopen: Callable[[], VehicleLink] | None = None,
+        mono: Callable[[], float] = time.monotonic,
     ) -> None:
         """``clock`` is the fleet's shared clock (circle phase, message times); durations
-        run on ``time.monotonic``, as the links stamp their telemetry. ``reopen`` makes a
+        run on ``mono``, the clock the link stamps its telemetry with. ``reopen`` makes a
         fresh link after a failed connect or a released one (None: retry the same)."""
         self.node_id, self.link, self.gossip, self.config = node_id, link, gossip, config
-        self._clock, self._mono, self._reopen = clock, time.monotonic, reopen
+        self._clock, self._mono, self._reopen = clock, mono, reopen
         self.settings, self.params = config.agent, config.vf_params()
         self.box = config.field_box()
         self.phase = Phase.CONNECTING
-        self.phase_at = time.monotonic()
+        self.phase_at = mono()
         self.hold_reason = ""
         self.membership = Membership.start(node_id, config.uav.root_id, clock())
         self.centre: Vec2 | None = None

@@ -17,6 +17,19 @@ from swarmctl.core.network import neighbour_csr
 from swarmctl.core.params import FieldBox, VFParams
 
 
+class Rows(NamedTuple):
+    """The scheme's inputs, one row per drone: the simulator's whole swarm, or one drone's
+    neighbourhood (``Heard.rows``)."""
+
+    ids: np.ndarray  # (n,) node ids (ties are broken by id)
+    pos: np.ndarray  # (n, 2) drone positions
+    centre: np.ndarray  # (n, 2) circle centres
+    cohesion: np.ndarray  # (n,) C(i), eq. (6)
+    is_root: np.ndarray  # (n,) bool
+    root_centre: np.ndarray  # (n, 2) the centre of each row's root (NaN: not known)
+    root_target: np.ndarray  # (stepped rows, 2) its root's relocation target (NaN: none)
+
+
 class VFStep(NamedTuple):
     """Next state and the force terms that produced it (kept so a flight can be explained)."""
 
@@ -28,41 +41,21 @@ class VFStep(NamedTuple):
 
 
 def vf_step(
-    pos: np.ndarray,
-    centre: np.ndarray,
-    cohesion: np.ndarray,
-    root_centre: np.ndarray,
-    root_target: np.ndarray,
-    is_root: np.ndarray,
-    ids: np.ndarray,
-    ptr: np.ndarray,
-    idx: np.ndarray,
-    t: float,
-    params: VFParams,
-    box: FieldBox,
+    rows: Rows, ptr: np.ndarray, idx: np.ndarray, t: float, params: VFParams, box: FieldBox
 ) -> VFStep:
-    """Eqs. (3)-(12) for the first ``ptr.size - 1`` rows; later rows are neighbours only.
-
-    ``root_target`` is the relocation target of each row's root (NaN: none), as the
-    root broadcasts it. Centres are kept R_circle inside the fence so that the circles
-    stay inside it too.
+    """Eqs. (3)-(12) for the first ``ptr.size - 1`` rows (``ptr``/``idx``: their neighbours,
+    CSR); later rows are neighbours only. Centres are kept R_circle inside the fence so
+    that the circles stay inside it too.
     """
     n_rows = ptr.size - 1
-    f_circle = circle_force(pos, centre, n_rows, t, params)
+    f_circle = circle_force(rows.pos, rows.centre, n_rows, t, params)
     f_form, f_coh, stiffness = local_forces(
-        centre, cohesion, root_centre, is_root, ids, ptr, idx, params
+        rows.centre, rows.cohesion, rows.root_centre, rows.is_root, rows.ids, ptr, idx, params
     )
     pos_next, centre_next = vf_motion(
-        pos,
-        centre,
-        f_circle,
-        f_form + f_coh,
-        stiffness,
-        is_root,
-        root_centre,
-        root_target,
-        params,
-    )
+        rows.pos, rows.centre, f_circle, f_form + f_coh, stiffness, rows.is_root,
+        rows.root_centre, rows.root_target, params,
+    )  # fmt: skip
     return VFStep(
         pos=clip_to_box(pos_next, box),
         centre=clip_to_box(centre_next, box, margin=params.r_circle),
@@ -72,48 +65,74 @@ def vf_step(
     )
 
 
+class Heard(NamedTuple):
+    """One drone's neighbour table: row 0 is the drone itself, rows 1.. every state it
+    currently hears, as announced (row 0's cohesion is not read: it is recomputed)."""
+
+    ids: np.ndarray  # (n,)
+    pos: np.ndarray  # (n, 2)
+    centre: np.ndarray  # (n, 2)
+    channel: np.ndarray  # (n,)
+    cohesion: np.ndarray  # (n,)
+    alive: np.ndarray  # (n,) bool: the row counts in the network (its flags)
+
+
+class OwnRole(NamedTuple):
+    """The drone's place in its channel at this step."""
+
+    is_root: bool
+    root_centre: tuple[float, float]  # its root's centre (a root: its own)
+    root_target: tuple[float, float] | None  # the relocation target, None: holding still
+
+
+class NodeStep(NamedTuple):
+    """One drone's step: where it goes, the terms behind it, and what the step used."""
+
+    pos: np.ndarray  # (2,) next position, geofenced
+    centre: np.ndarray  # (2,) next centre
+    f_circle: np.ndarray  # (2,)
+    f_formation: np.ndarray  # (2,)
+    f_cohesion: np.ndarray  # (2,)
+    cohesion: float  # its own C(i), as it announces it
+    neighbours: int  # rows that counted: same channel, alive, trusted, within R_comm
+
+
 def node_step(
-    ids: np.ndarray,
-    pos: np.ndarray,
-    centre: np.ndarray,
-    channel: np.ndarray,
-    cohesion: np.ndarray,
-    alive: np.ndarray,
-    is_root: bool,
-    root_centre: np.ndarray,
-    root_target: np.ndarray,
-    t: float,
-    params: VFParams,
-    box: FieldBox,
-    r_comm: float,
-) -> VFStep:
-    """A drone's own step: row 0 is itself, rows 1.. everything it currently hears.
+    heard: Heard, own: OwnRole, t: float, params: VFParams, box: FieldBox, r_comm: float
+) -> NodeStep:
+    """A drone's own step over its neighbour table (row 0: itself).
 
     Neighbours are selected here exactly as the simulator selects them (same channel,
     alive, within R_comm); rows of other channels or out of range are ignored, and so are
     rows that cannot be trusted: an echo of its own id, a second row of an id already
-    seen (the first one counts), a non-finite position, centre or cohesion value. Row 0's
-    cohesion value is recomputed from its own centre and its root's centre; the others'
-    are the values they announced. Returns one-row arrays.
+    seen (the first one counts), a non-finite position, centre or cohesion value.
     """
+    pos, centre = heard.pos, heard.centre
     if not (np.isfinite(pos[0]).all() and np.isfinite(centre[0]).all()):
         raise ValueError("own position and centre must be finite")
-    n = ids.shape[0]
-    _, first = np.unique(ids, return_index=True)
+    n = heard.ids.shape[0]
+    _, first = np.unique(heard.ids, return_index=True)
     usable = np.zeros(n, dtype=np.bool_)
     usable[first] = True  # row 0 is the first row of its own id, so it is kept
     usable &= np.isfinite(pos).all(axis=1) & np.isfinite(centre).all(axis=1)
-    usable &= np.isfinite(cohesion)
-    alive = np.asarray(alive, dtype=np.bool_) & usable
-    own_root = np.full((n, 2), np.nan)
-    own_root[0] = root_centre
-    roles = np.zeros(n, dtype=np.bool_)
-    roles[0] = is_root
-    cohesion = np.array(cohesion, dtype=np.float64)
-    cohesion[0] = cohesion_value(centre[:1], own_root[:1], roles[:1], params.c_max, params.d_max)[0]
-    own_target = np.full((1, 2), np.nan)
-    own_target[0] = root_target
-    ptr, idx = neighbour_csr(pos, channel, alive, ids, r_comm, 1)
-    return vf_step(
-        pos, centre, cohesion, own_root, own_target, roles, ids, ptr, idx, t, params, box
-    )
+    usable &= np.isfinite(heard.cohesion)
+    alive = np.asarray(heard.alive, dtype=np.bool_) & usable
+    root_centre = np.full((n, 2), np.nan)
+    root_centre[0] = own.root_centre
+    root_target = np.full((1, 2), np.nan)
+    if own.root_target is not None:
+        root_target[0] = own.root_target
+    is_root = np.zeros(n, dtype=np.bool_)
+    is_root[0] = own.is_root
+    cohesion = np.array(heard.cohesion, dtype=np.float64)
+    cohesion[0] = cohesion_value(
+        centre[:1], root_centre[:1], is_root[:1], params.c_max, params.d_max
+    )[0]
+    ptr, idx = neighbour_csr(pos, heard.channel, alive, heard.ids, r_comm, 1)
+    rows = Rows(heard.ids, pos, centre, cohesion, is_root, root_centre, root_target)
+    step = vf_step(rows, ptr, idx, t, params, box)
+    return NodeStep(
+        pos=step.pos[0], centre=step.centre[0], f_circle=step.f_circle[0],
+        f_formation=step.f_formation[0], f_cohesion=step.f_cohesion[0],
+        cohesion=float(cohesion[0]), neighbours=int(ptr[1] - ptr[0]),
+    )  # fmt: skip

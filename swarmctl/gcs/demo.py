@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from swarmctl.agent.local_fleet import LocalFleet
 from swarmctl.config import Config
 from swarmctl.core.events import EventModel
 from swarmctl.gcs import analyze as flight
@@ -27,6 +26,7 @@ from swarmctl.gcs.recording import Recorder, header_for, read_recording
 from swarmctl.gcs.station import CommandFailed, GroundStation
 from swarmctl.gcs.station import warm_up as station_warm_up
 from swarmctl.gossip.messages import Action
+from swarmctl.local_fleet import LocalFleet
 
 POLL_S = 0.5
 

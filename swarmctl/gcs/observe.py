@@ -8,9 +8,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from swarmctl.agent.control import in_network
 from swarmctl.core.network import component_labels, neighbour_csr
-from swarmctl.gossip.messages import Flag, NodeState, Role
+from swarmctl.gossip.messages import Flag, NodeState, Role, in_network
 
 
 @dataclass(frozen=True)

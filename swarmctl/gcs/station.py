@@ -17,13 +17,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarmctl.agent.control import in_network
 from swarmctl.agent.membership import eligible
 from swarmctl.config import Config
 from swarmctl.core.network import Refused, plan_split
 from swarmctl.gcs.observe import SwarmView, observe
 from swarmctl.gcs.observe import connected as connected_points
-from swarmctl.gossip.messages import Ack, Action, Command, NodeState, Role, Vec2
+from swarmctl.gossip.messages import Ack, Action, Command, NodeState, Role, Vec2, in_network
 from swarmctl.gossip.node import GossipNode, NoAnswer
 
 

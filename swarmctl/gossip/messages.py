@@ -65,7 +65,16 @@ class NodeState(_Message, tag="state.2"):
     battery: float  # 0..1, NaN if unknown
     mode: str  # FlightMode value
     flags: int = 0  # Flag bits
-    phase: str = ""  # the agent's phase (swarmctl.agent.runtime.Phase), for the operator
+    phase: str = ""  # the agent's phase (swarmctl.agent.phases.Phase), for the operator
+
+
+# a node announcing any of these is not part of the network's forces
+NOT_IN_NETWORK = Flag.LEAVING | Flag.VEHICLE_LINK_LOST | Flag.ON_GROUND
+
+
+def in_network(state: NodeState) -> bool:
+    """Whether a drone's announced state counts in the network (forces, elections, roots)."""
+    return not (state.flags & NOT_IN_NETWORK)
 
 
 class RootBeacon(_Message, tag="beacon.1"):

@@ -14,10 +14,6 @@ import logging
 import time
 from collections import Counter, OrderedDict, deque
 from collections.abc import Awaitable, Callable
-from typing import Annotated, Literal
-
-import msgspec
-from msgspec import Meta
 
 from swarmctl.gossip.keys import Cell, Keys
 from swarmctl.gossip.messages import (
@@ -32,26 +28,12 @@ from swarmctl.gossip.messages import (
     encode,
 )
 from swarmctl.gossip.security import FleetKey, Rejected, Signer, Verifier
+from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import Handle, Reply, Transport
 
 _log = logging.getLogger(__name__)
 LOG_EVERY_S = 10.0
 CommandHandler = Callable[[Command], Awaitable[Ack]]
-Positive = Annotated[float, Meta(gt=0)]
-
-
-class GossipSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    fleet: str = "swarm"
-    neighbour_timeout_s: Positive = 3.0  # SPEC 6: a neighbour silent this long is dropped
-    timestamp_window_s: Positive = 5.0  # signed messages older or newer than this: refused
-    sign_states: bool = True  # states, beacons, detections too (commands always are)
-    sharding: Literal["auto", "on", "off"] = "auto"
-    shard_above: Annotated[int, Meta(ge=1)] = 200  # "auto": shard fleets larger than this
-    cell_m: Positive = 200.0  # shard cell side; must be >= R_comm
-    command_timeout_s: Positive = 2.0
-
-    def sharded(self, fleet_size: int) -> bool:
-        return self.sharding == "on" or (self.sharding == "auto" and fleet_size > self.shard_above)
 
 
 class GossipError(Exception):

@@ -22,7 +22,7 @@ from swarmctl.core.baselines import (
 )
 from swarmctl.core.forces import cohesion_value
 from swarmctl.core.network import neighbour_csr
-from swarmctl.core.step import vf_step
+from swarmctl.core.step import Rows, vf_step
 from swarmctl.sim.swarm import Swarm
 
 Graph = tuple[np.ndarray, np.ndarray]
@@ -65,20 +65,9 @@ class VirtualForce:
         root_centre, root_target = swarm.root_view()
         p = self.params
         cohesion = cohesion_value(swarm.centre, root_centre, swarm.is_root, p.c_max, p.d_max)
-        nxt = vf_step(
-            swarm.pos,
-            swarm.centre,
-            cohesion,
-            root_centre,
-            root_target,
-            swarm.is_root,
-            swarm.ids,
-            ptr,
-            idx,
-            t,
-            p,
-            self.box,
-        )
+        rows = Rows(swarm.ids, swarm.pos, swarm.centre, cohesion, swarm.is_root, root_centre,
+                    root_target)  # fmt: skip
+        nxt = vf_step(rows, ptr, idx, t, p, self.box)
         if swarm.alive.all():
             swarm.pos, swarm.centre = nxt.pos, nxt.centre
         else:  # silent drones stay where they were last seen

@@ -17,12 +17,12 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from swarmctl.agent.local_fleet import LocalFleet
 from swarmctl.agent.phases import Phase
 from swarmctl.config import load_config
 from swarmctl.gossip.keys import Keys
 from swarmctl.gossip.messages import Ack, Action, Command, decode, encode
 from swarmctl.gossip.security import FleetKey, Signer
+from swarmctl.local_fleet import LocalFleet
 from tests.live import Flight, LoopThread
 
 pytestmark = pytest.mark.timeout(240)

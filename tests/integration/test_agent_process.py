@@ -22,8 +22,8 @@ import zenoh
 from sitl_mock.fleet import FleetConfig
 from sitl_mock.modes import Personality
 from sitl_mock.server import FleetThread, MockServer
-from swarmctl.agent.local_fleet import free_port, mock_origin
 from swarmctl.config import load_config
+from swarmctl.local_fleet import free_port, mock_origin
 from swarmctl.router import router_config
 
 pytestmark = pytest.mark.timeout(120)

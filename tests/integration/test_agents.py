@@ -22,11 +22,11 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from swarmctl.agent.local_fleet import LocalFleet
 from swarmctl.agent.runtime import Phase
 from swarmctl.config import load_config
 from swarmctl.gcs.observe import connected
 from swarmctl.gossip.messages import Action, Flag
+from swarmctl.local_fleet import LocalFleet
 from tests.live import Flight, LoopThread
 
 pytestmark = pytest.mark.timeout(240)

@@ -25,8 +25,9 @@ from swarmctl.gossip.messages import (
     decode,
     encode,
 )
-from swarmctl.gossip.node import GossipNode, GossipSettings, NoAnswer
+from swarmctl.gossip.node import GossipNode, NoAnswer
 from swarmctl.gossip.security import FleetKey, Signer, Verifier
+from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport, Transport
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
 

@@ -10,16 +10,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from swarmctl.agent.control import (
-    NOT_IN_NETWORK,
     Own,
     RootView,
     clamp_speed,
     climb_rate,
     fence_velocity,
     force_update,
-    in_network,
     orbit_reference,
-    own_cohesion,
     safe_velocity,
     separation_velocity,
     tracking_velocity,
@@ -27,8 +24,8 @@ from swarmctl.agent.control import (
 from swarmctl.config import load_config
 from swarmctl.core.forces import circle_step_length, cohesion_value, coincident_direction
 from swarmctl.core.params import FieldBox
-from swarmctl.core.step import node_step
-from swarmctl.gossip.messages import Flag, NodeState, Role
+from swarmctl.core.step import Heard, OwnRole, node_step
+from swarmctl.gossip.messages import NOT_IN_NETWORK, Flag, NodeState, Role, in_network
 
 CONFIG = load_config("configs/live.yaml")
 PARAMS = CONFIG.vf_params()
@@ -86,23 +83,10 @@ def reference_step(own, heard, root, t):
     channel = np.array([own.channel, *(s.channel for s in rows)], dtype=np.int64)
     cohesion = np.array([0.0, *(s.cohesion for s in rows)])
     alive = np.array([True, *(not (s.flags & NOT_IN_NETWORK) for s in rows)])
-    root_centre = np.array(root.centre if root.centre is not None else own.centre, dtype=float)
-    target = np.array(root.target if root.target is not None else (math.nan, math.nan))
-    return node_step(
-        ids,
-        pos,
-        centre,
-        channel,
-        cohesion,
-        alive,
-        own.is_root,
-        root_centre,
-        target,
-        t,
-        PARAMS,
-        BOX,
-        R_COMM,
-    )
+    root_centre = root.centre if root.centre is not None else own.centre
+    role = OwnRole(own.is_root, root_centre, root.target)
+    heard_rows = Heard(ids, pos, centre, channel, cohesion, alive)
+    return node_step(heard_rows, role, t, PARAMS, BOX, R_COMM)
 
 
 CORNER = ME._replace(pos=(15.0, 590.0), centre=(20.0, 580.0))  # alone, at the fence
@@ -121,20 +105,31 @@ CORNER = ME._replace(pos=(15.0, 590.0), centre=(20.0, 580.0))  # alone, at the f
 def test_force_update_is_the_cores_node_step(own, root, t, counted):
     upd = force_update(own, HEARD, root, t, PARAMS, BOX, R_COMM)
     ref = reference_step(own, HEARD, root, t)
-    assert upd.centre == (ref.centre[0, 0], ref.centre[0, 1])  # bit for bit
-    v_ref = ((ref.pos[0, 0] - own.pos[0]) / PARAMS.dt, (ref.pos[0, 1] - own.pos[1]) / PARAMS.dt)
+    assert upd.centre == (ref.centre[0], ref.centre[1])  # bit for bit
+    v_ref = ((ref.pos[0] - own.pos[0]) / PARAMS.dt, (ref.pos[1] - own.pos[1]) / PARAMS.dt)
     assert math.hypot(*v_ref) <= S_MAX  # the step already respects S_max: no clamp applied
     assert upd.velocity == v_ref
-    assert upd.f_circle == tuple(ref.f_circle[0])
-    assert upd.f_formation == tuple(ref.f_formation[0])
-    assert upd.f_cohesion == tuple(ref.f_cohesion[0])
-    assert upd.neighbours == counted  # 1, 2 and 4: same channel, in range, in the network
+    assert upd.f_circle == tuple(ref.f_circle)
+    assert upd.f_formation == tuple(ref.f_formation)
+    assert upd.f_cohesion == tuple(ref.f_cohesion)
+    assert upd.neighbours == counted == ref.neighbours  # 1, 2, 4: channel, range, network
     rc = np.array([root.centre])
     expected_c = cohesion_value(
         np.array([own.centre]), rc, np.array([own.is_root]), PARAMS.c_max, PARAMS.d_max
     )[0]
-    assert upd.cohesion == expected_c == own_cohesion(own, root, PARAMS)
+    assert upd.cohesion == expected_c == ref.cohesion
     assert all(math.isfinite(v) for v in (*upd.velocity, *upd.centre, upd.cohesion))
+
+
+def test_the_neighbour_count_is_the_rows_the_step_used():
+    """A second state of an id already heard and a state with a NaN centre are not used
+    by node_step; the count reported in the trace says so too (it used to count them)."""
+    root = RootView((280.0, 290.0), None)
+    clean = force_update(ME, HEARD, root, 1234.0, PARAMS, BOX, R_COMM)
+    again = state(1, (301.0, 299.0), (303.0, 297.0), cohesion=39.0)  # id 1 heard twice
+    junk = [again, state(40, (305.0, 301.0), (math.nan, 300.0))]
+    dirty = force_update(ME, [*HEARD, *junk], root, 1234.0, PARAMS, BOX, R_COMM)
+    assert dirty == clean and clean.neighbours == 3
 
 
 def test_a_monitor_that_has_not_heard_its_root_stays_put():

@@ -14,7 +14,7 @@ from swarmctl.core.forces import cohesion_value
 from swarmctl.core.motion import clip_to_box, force_step_length, root_step, vf_motion
 from swarmctl.core.network import neighbour_csr
 from swarmctl.core.params import FieldBox
-from swarmctl.core.step import vf_step
+from swarmctl.core.step import Rows, vf_step
 
 from .test_forces import P
 
@@ -148,9 +148,8 @@ def test_no_node_moves_more_than_s_max_dt_per_period(n, t, flags, s_max, dt, bas
     root_target = np.tile([1400.0, 200.0], (n, 1))
     coh = cohesion_value(centre, root_centre, is_root, params.c_max, params.d_max)
     ptr, idx = neighbour_csr(pos, np.zeros(n, np.int64), np.ones(n, bool), ids, 200.0, n)
-    nxt = vf_step(
-        pos, centre, coh, root_centre, root_target, is_root, ids, ptr, idx, t, params, BOX
-    )
+    nxt = vf_step(Rows(ids, pos, centre, coh, is_root, root_centre, root_target), ptr, idx, t,
+                  params, BOX)  # fmt: skip
     step = np.linalg.norm(nxt.pos - pos, axis=1)
     assert np.isfinite(step).all()
     assert (step <= s_max * params.dt * (1 + 1e-9)).all()

@@ -9,7 +9,7 @@ import pytest
 
 from swarmctl.core.forces import cohesion_value
 from swarmctl.core.network import neighbour_csr
-from swarmctl.core.step import node_step, vf_step
+from swarmctl.core.step import Heard, OwnRole, Rows, node_step, vf_step
 from swarmctl.sim.runner import Simulation
 
 
@@ -32,50 +32,28 @@ def batch_step(paper, sim, params):
     root_centre, root_target = s.root_view()
     cohesion = cohesion_value(s.centre, root_centre, s.is_root, params.c_max, params.d_max)
     ptr, idx = neighbour_csr(s.pos, s.key(), s.alive, s.ids, paper.uav.comm_range_m, len(s.ids))
-    step = vf_step(
-        s.pos,
-        s.centre,
-        cohesion,
-        root_centre,
-        root_target,
-        s.is_root,
-        s.ids,
-        ptr,
-        idx,
-        sim.t,
-        params,
-        paper.field_box(),
-    )
-    return step, cohesion, root_centre, root_target
+    rows = Rows(s.ids, s.pos, s.centre, cohesion, s.is_root, root_centre, root_target)
+    step = vf_step(rows, ptr, idx, sim.t, params, paper.field_box())
+    return step, cohesion, root_centre, root_target, np.diff(ptr)
 
 
 @pytest.mark.parametrize("locked", [True, False])
 def test_node_step_equals_batch_row(paper, mid_flight, locked):
     params = paper.vf_params()._replace(phase_locked=locked)
     s, t = mid_flight.swarm, mid_flight.t
-    batch, cohesion, root_centre, root_target = batch_step(paper, mid_flight, params)
+    batch, cohesion, root_centre, root_target, degree = batch_step(paper, mid_flight, params)
     rng = np.random.default_rng(0)
     checked = 0
     for i in np.flatnonzero(s.alive):
         heard = rng.permutation(np.flatnonzero(np.arange(len(s.ids)) != i))  # any order
         rows = np.concatenate([[i], heard])
-        mine = node_step(
-            s.ids[rows],
-            s.pos[rows],
-            s.centre[rows],
-            s.channel[rows],
-            cohesion[rows],
-            s.alive[rows],
-            bool(s.is_root[i]),
-            root_centre[i],
-            root_target[i],
-            t,
-            params,
-            paper.field_box(),
-            paper.uav.comm_range_m,
-        )
-        for field in mine._fields:
-            assert np.array_equal(getattr(mine, field)[0], getattr(batch, field)[i]), (i, field)
+        heard_rows = Heard(s.ids[rows], s.pos[rows], s.centre[rows], s.channel[rows],
+                           cohesion[rows], s.alive[rows])  # fmt: skip
+        role = OwnRole(bool(s.is_root[i]), root_centre[i], root_target[i])
+        mine = node_step(heard_rows, role, t, params, paper.field_box(), paper.uav.comm_range_m)
+        for field in batch._fields:
+            assert np.array_equal(getattr(mine, field), getattr(batch, field)[i]), (i, field)
+        assert mine.cohesion == cohesion[i] and mine.neighbours == degree[i], i
         checked += 1
     assert checked == 49
     # the situation really exercised every term: two channels, a moving root, formation
@@ -102,18 +80,11 @@ def test_untrustworthy_rows_change_nothing(paper, mid_flight):
     cohesion = cohesion_value(s.centre, root_centre, s.is_root, params.c_max, params.d_max)
     i = 5
     clean = np.concatenate([[i], np.flatnonzero(np.arange(len(s.ids)) != i)])
-    args = (
-        bool(s.is_root[i]),
-        root_centre[i],
-        root_target[i],
-        t,
-        params,
-        paper.field_box(),
-        paper.uav.comm_range_m,
-    )
+    role = OwnRole(bool(s.is_root[i]), root_centre[i], root_target[i])
 
     def step(rows, pos, centre, coh, alive):
-        return node_step(s.ids[rows], pos, centre, s.channel[rows], coh, alive, *args)
+        heard = Heard(s.ids[rows], pos, centre, s.channel[rows], coh, alive)
+        return node_step(heard, role, t, params, paper.field_box(), paper.uav.comm_range_m)
 
     ref = step(clean, s.pos[clean], s.centre[clean], cohesion[clean], s.alive[clean])
     neighbour = int(idx_of_neighbour(s, i, paper.uav.comm_range_m))
@@ -126,6 +97,7 @@ def test_untrustworthy_rows_change_nothing(paper, mid_flight):
     got = step(rows, pos, centre, coh, alive)
     for field in ref._fields:
         assert np.array_equal(getattr(got, field), getattr(ref, field)), field
+    assert got.neighbours == ref.neighbours > 0  # the junk rows were not counted
     with pytest.raises(ValueError, match="own position"):
         bad = s.pos[clean].copy()
         bad[0, 0] = np.nan

@@ -23,8 +23,9 @@ from swarmctl.gossip.messages import (
     RootBeacon,
     to_json,
 )
-from swarmctl.gossip.node import GossipNode, GossipSettings
+from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey
+from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport
 
 FIELD = (0.0, 0.0, 600.0, 600.0)

@@ -9,8 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarmctl.gossip.messages import Ack, NodeState, Role, decode
-from swarmctl.gossip.node import GossipNode, GossipSettings
+from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey, Verifier
+from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport
 
 KEY = FleetKey(b"z" * 32)

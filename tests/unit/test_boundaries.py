@@ -1,0 +1,41 @@
+"""Each thing in its room: the config loads without the runtimes it configures, the agent
+never imports the mock it is tested against, the core imports no I/O."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+RUNTIMES = ("zenoh", "pymavlink", "mavsdk", "sitl_mock", "swarmctl.gossip.node",
+            "swarmctl.agent.runtime", "swarmctl.vehicle.pymavlink_link")  # fmt: skip
+
+
+def loaded_by(module: str) -> set[str]:
+    """The modules a fresh interpreter has loaded after importing ``module``."""
+    code = f"import json, sys, {module}; print(json.dumps(sorted(sys.modules)))"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    return set(json.loads(done.stdout))
+
+
+def pulled(loaded: set[str], prefixes: tuple[str, ...]) -> set[str]:
+    return {m for m in loaded if any(m == p or m.startswith(p + ".") for p in prefixes)}
+
+
+def test_the_config_loads_without_the_runtimes():
+    assert not pulled(loaded_by("swarmctl.config"), RUNTIMES)
+
+
+@pytest.mark.parametrize("module", ["swarmctl.agent.runtime", "swarmctl.agent.launch"])
+def test_the_agent_never_imports_the_mock(module):
+    assert not pulled(loaded_by(module), ("sitl_mock",))
+
+
+def test_the_core_does_no_io():
+    # (numpy, scipy and numba load the stdlib's socket module themselves)
+    io = ("zenoh", "pymavlink", "mavsdk", "asyncio", "sitl_mock", "swarmctl.gossip",
+          "swarmctl.vehicle", "swarmctl.agent", "swarmctl.config")  # fmt: skip
+    assert not pulled(loaded_by("swarmctl.core.step, swarmctl.core.network"), io)
