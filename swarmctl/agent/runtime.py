@@ -1,13 +1,14 @@
-"""The agent: one drone's VF control loop on a vehicle link, gossiping over a GossipNode.
+"""The agent's shell: one drone's loops on a vehicle link, gossiping over a GossipNode.
 
-Four concurrent loops share one state: the *force* loop runs the VF step every dT_m
+Everything the agent *decides* is ``decide.decide`` (a pure function of an immutable
+``AgentState`` and one input); this shell only gathers inputs and performs the actions it
+returns. Four concurrent loops: the *force* loop runs the VF step every dT_m
 (``control.force_update``, the simulator's code); the *safety* loop turns the newest VF
 velocity into the setpoint at 10 Hz (separation, geofence, altitude layer, S_max) so the
 link's watchdog sees a live controller; the *publish* loop sends the drone's NodeState
-(and, as root, its RootBeacon); the *supervisor* runs the failsafes of SPEC 6 (vehicle
-link loss, pilot takeover, low battery, isolation, root loss) and starts the flight
-operations (``operations.py``), one at a time. An error in one tick is logged and counted;
-it never stops the loops.
+(and, as root, its RootBeacon); the *supervisor* senses the vehicle and the network every
+0.2 s for ``decide``, and runs the operations it starts (``operations.py``), one at a
+time. An error in one tick is logged and counted; it never stops the loops.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import math
 import time
 from collections.abc import Callable
 
+from swarmctl.agent import decide as core
 from swarmctl.agent import operations as ops
 from swarmctl.agent.control import (
     ForceUpdate,
@@ -31,20 +33,18 @@ from swarmctl.agent.control import (
     safe_velocity,
     tracking_velocity,
 )
+from swarmctl.agent.decide import AgentState, CommandIn, OpDone, Rules, Running, Sense
 from swarmctl.agent.membership import Membership
-from swarmctl.agent.phases import AIRBORNE, VF_PHASES, LoopStats, Phase
+from swarmctl.agent.phases import VF_PHASES, LoopStats, Phase
 from swarmctl.config import Config
 from swarmctl.geo import Enu
 from swarmctl.gossip.messages import Ack, Command, ControlTrace, Flag, NodeState, in_network
 from swarmctl.gossip.node import GossipNode
 from swarmctl.vehicle.link import VehicleLink
-from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
+from swarmctl.vehicle.types import LandedState, Telemetry, VehicleError
 
 _log = logging.getLogger(__name__)
 LOG_EVERY_S = 10.0
-# holds the agent entered on its way (back) into velocity control: retried until it is in
-REJOIN_HOLDS = frozenset({"takeoff failed", "link restored", "autopilot failsafe"})
-ENTRY_MODES = frozenset({FlightMode.HOLD, FlightMode.GUIDED, FlightMode.TAKEOFF})
 
 
 class Agent:
@@ -65,19 +65,19 @@ class Agent:
         self._clock, self._mono, self._reopen = clock, mono, reopen
         self.settings, self.params = config.agent, config.vf_params()
         self.box = config.field_box()
-        self.phase = Phase.CONNECTING
-        self.phase_at = mono()
-        self.hold_reason = ""
+        self.rules = Rules(node_id, self.settings, config.fleet.size if config.fleet else None)
+        self.state: AgentState = core.initial(clock(), mono())
         self.membership = Membership.start(node_id, config.uav.root_id, clock())
         self.centre: Vec2 | None = None
         self.cohesion = 0.0
-        self.leaving = False
-        self.stopping = False  # a hold/land/RTL is under way: no VF setpoints meanwhile
         self.hold_on_exit = True  # run_agent holds an airborne drone when the agent ends
-        self.took_off = False  # auto_takeoff acts once: a drone that landed stays landed
         self.stats = LoopStats()
         self.last_update: ForceUpdate | None = None
         self.errors = 0
+        self.op: asyncio.Task[tuple[bool, str]] | None = None  # the running operation
+        self._op_seq = 0  # its Running.seq
+        self._heard: list[NodeState] = []  # what the last supervisor tick heard
+        self._background: set[asyncio.Task[None]] = set()  # best-effort vehicle commands
         self._vf_velocity: Vec2 = (0.0, 0.0)
         self._vf_at = -math.inf  # monotonic time of the last force update
         # the period's orbit: (shared-clock time of the update, centre then, its velocity);
@@ -85,16 +85,29 @@ class Agent:
         self._orbit: tuple[float, Vec2, Vec2] | None = None
         self._separation: Vec2 = (0.0, 0.0)
         self._setpoint: Vec2 = (0.0, 0.0)
-        self.heard_at = clock()  # last time it heard a neighbour or its root
-        self.held_isolated_at: float | None = None
-        self.leave_at: float | None = None
-        self.rtl_tries = 0
-        self.retry_at = -math.inf  # monotonic: no failsafe operation before this
-        self._lost_at = self._back_at = math.nan
-        self.op: asyncio.Task[tuple[bool, str]] | None = None
-        self.op_name = ""
         self._beacon_seq = 0
         self._last_log: dict[str, float] = {}
+
+    # --- the decided state, as the loops and the tests read it ---------------------------
+    @property
+    def phase(self) -> Phase:
+        return self.state.phase
+
+    @property
+    def hold_reason(self) -> str:
+        return self.state.hold.value if self.state.hold is not None else ""
+
+    @property
+    def leaving(self) -> bool:
+        return self.state.leaving
+
+    @property
+    def stopping(self) -> bool:
+        return self.state.stopping
+
+    @property
+    def took_off(self) -> bool:
+        return self.state.took_off
 
     # --- lifecycle ---------------------------------------------------------------------
     async def run(self) -> None:
@@ -152,20 +165,33 @@ class Agent:
         return tel
 
     def hear(self, now: float) -> list[NodeState]:
-        """Fresh states, the channel's beacon, and whether the drone is isolated."""
+        """Fresh states, with the channel's beacon and its root's state taken in."""
         heard = self.gossip.neighbours()
         m = self.membership
         entry = self.gossip.beacon_entry(m.channel)
         if entry is not None:
             m.hear_beacon(entry[1], entry[0])
         m.hear_root_state(heard, now)
+        return heard
+
+    def sense(self) -> Sense:
+        """What the supervisor gathers for ``decide`` every tick."""
+        now, m, s = self._clock(), self.membership, self.settings
+        heard = self._heard = self.hear(now)
         # isolation (SPEC 6): a monitor hears neither its root nor a member of its channel;
         # a root hears nobody at all (a one-drone network is not isolated)
-        if (heard if m.is_root else any(s.channel == m.channel for s in heard)) or (
-            now - m.root_heard_at < 1.0
-        ):
-            self.heard_at = now
-        return heard
+        network = bool(heard if m.is_root else any(x.channel == m.channel for x in heard))
+        lost = m.root_id
+        return Sense(
+            now=now, mono=self._mono(), tel=self.telemetry(), latest=self.link.latest,
+            link_healthy=self.link.healthy, streaming=self.link.streaming,
+            heard_network=network or now - m.root_heard_at < 1.0,
+            root_known=m.is_root or m.root_centre is not None,
+            root_lost=m.root_lost(heard, now, s.root_timeout_s, s.isolation_timeout_s),
+            others_in_channel=any(x.channel == m.channel and x.id != lost and in_network(x)
+                                  for x in heard),
+            duplicate_id=self.gossip.duplicate_id,
+        )  # fmt: skip
 
     # --- the force loop ----------------------------------------------------------------
     def force_tick(self) -> None:
@@ -178,8 +204,6 @@ class Agent:
             return
         pos = (tel.position.east_m, tel.position.north_m)
         centre = self.centre or pos
-        if self.phase is Phase.JOINING and (m.is_root or m.root_centre is not None):
-            self.set_phase(Phase.MONITORING)
         own = Own(self.node_id, m.channel, m.is_root, pos, centre)
         root = RootView(centre, m.target) if m.is_root else RootView(m.root_centre, m.root_target)
         upd = force_update(
@@ -252,7 +276,7 @@ class Agent:
         return velocity, Enu(ref.accel[0], ref.accel[1], 0.0)
 
     # --- publishing --------------------------------------------------------------------
-    def state(self, tel: Telemetry, now: float, fresh: bool) -> NodeState:
+    def node_state(self, tel: Telemetry, now: float, fresh: bool) -> NodeState:
         m, p = self.membership, tel.position
         flags = Flag.NONE
         if self.leaving or self.phase in (Phase.PILOT, Phase.RETURNING, Phase.LANDING):
@@ -263,7 +287,7 @@ class Agent:
             flags |= Flag.ON_GROUND
         if not fresh:
             flags |= Flag.VEHICLE_LINK_LOST  # heartbeats but no position: do not count on it
-        if self.battery_low(tel):
+        if core.battery_low(tel, self.settings):
             flags |= Flag.LOW_BATTERY
         pos = (p.east_m, p.north_m)
         return NodeState(
@@ -279,157 +303,126 @@ class Agent:
         if tel is None or self.phase in (Phase.LINK_LOST, Phase.CONNECTING):
             return
         now, fresh = self._clock(), self.telemetry() is not None
-        self.gossip.publish_state(self.state(tel, now, fresh))
+        self.gossip.publish_state(self.node_state(tel, now, fresh))
         m = self.membership
         if m.is_root and not self.leaving and self.phase in (*VF_PHASES, Phase.HOLDING):
             self._beacon_seq += 1
             centre = self.centre or (tel.position.east_m, tel.position.north_m)
             self.gossip.publish_beacon(m.beacon(centre, now, self._beacon_seq))
 
-    async def handle_command(self, cmd: Command) -> Ack:
-        return await ops.handle_command(self, cmd)
-
-    # --- the supervisor: failsafes -----------------------------------------------------
+    # --- decisions and their actions ---------------------------------------------------
     def supervise(self) -> None:
-        now, mono = self._clock(), self._mono()
-        busy = self.op is not None and not self.op.done()
-        if self.phase is Phase.CONNECTING:
-            if not busy:
-                ops.start(self, ops.connect)
-            return
-        if self.phase is Phase.ON_GROUND and self.settings.auto_takeoff and not self.took_off:
-            if not busy and mono >= self.retry_at:  # a refused takeoff: again after a pause
-                ops.start(self, ops.takeoff)
-            return
-        if self.phase is not Phase.LINK_LOST and not self.link.healthy:
-            self._link_lost(mono)
-            return
-        if self.phase is Phase.LINK_LOST:
-            self._while_link_lost(mono)
-            return
-        tel = self.telemetry()
-        if tel is None or busy:
-            return
-        if self.phase in AIRBORNE and tel.landed is LandedState.ON_GROUND and not tel.armed:
-            # before the take-over check: PX4 goes back to OFFBOARD on disarm, which is a
-            # landing, not a pilot
-            self.set_phase(Phase.ON_GROUND)
-            self.leaving = self.leaving and self.battery_low(tel)
-            return
-        if self._taken_over(tel):
-            if ops.chosen_by_failsafe(tel) and self.phase in VF_PHASES:
-                # the autopilot's offboard-loss failsafe (this agent stalled), not a pilot
-                self.event("autopilot failsafe took the vehicle: taking it back",
-                           mode=tel.mode.value)  # fmt: skip
-                ops.adopt_vehicle_state(self, reason="autopilot failsafe")
+        self.apply(self.sense())
+
+    def apply(self, event: core.Input) -> list[core.Do]:
+        """``decide`` on one input, then perform what it returns (in order)."""
+        self.state, actions = core.decide(self.state, event, self.rules)
+        for action in actions:
+            self._perform(action)
+        return actions
+
+    def _perform(self, action: core.Do) -> None:
+        m = self.membership
+        match action:
+            case core.Start(running=running):
+                self._start(running)
+            case core.Cancel():
+                if self.op is not None:
+                    self.op.cancel()
+            case core.BestEffort(command=command):
+                task = asyncio.get_running_loop().create_task(ops.best_effort(self, command))
+                self._background.add(task)  # kept until done (the loop holds tasks weakly)
+                task.add_done_callback(self._background.discard)
+            case core.Present(alive=alive):
+                self.gossip.set_present(alive)
+            case core.Elect():
+                lost, now = m.root_id, self._clock()
+                winner = m.elect(self._heard, self.cohesion, now)
+                self.event("root lost: election", lost=lost, winner=winner, epoch=m.epoch)
+            case core.Rejoined(now=now):
+                # the root-loss grace runs from here: not while it waited on the ground
+                m.joined_at = max(m.joined_at, now)
+                tel = self.link.latest
+                if self.centre is None and tel is not None:
+                    self.centre = (tel.position.east_m, tel.position.north_m)
+            case core.Relocate(point=point):
+                m.relocate(point)
+            case core.TakeChannel(channel=channel):
+                m.take_channel(channel, self._clock())
+            case core.Log(what=what, fields=fields, level=level, once_per=once_per):
+                self.event(what, once_per=once_per, level=level, **fields)
+            case core.Answer():
+                pass  # the command's caller reads it
+
+    def _start(self, running: Running) -> None:
+        """Run ``running`` as the one operation task: a different one still running is
+        cancelled (unless it is the one that just ended and started this), the same joined."""
+        if self.op is not None and not self.op.done():
+            if self._op_seq == running.seq:
                 return
-            self.set_phase(Phase.PILOT)  # someone else flies it now: never fight them
-            self.event("control lost: hands off until resume", mode=tel.mode.value)
-            return
-        if mono < self.retry_at:
-            return
-        heard = self.hear(now)
-        self._check_battery(tel, now)
-        self._check_isolation(now)
-        self._check_unfinished_rejoin()
-        self._check_root(now, heard)
+            if self.op is not asyncio.current_task():
+                self.op.cancel()
+        self._op_seq = running.seq
+        self.op = asyncio.get_running_loop().create_task(self._run(running))
 
-    def _taken_over(self, tel: Telemetry) -> bool:
-        """The autopilot is in a mode this agent did not put it in (judged on telemetry
-        from at least a second after the agent's own last change)."""
-        if self.stopping or tel.time_s < self.phase_at + 1.0:
-            return False
-        if self.phase in VF_PHASES:
-            return not self.link.streaming
-        if self.phase is Phase.HOLDING and self.hold_reason in REJOIN_HOLDS:
-            # on its way into velocity control: where a take-off, a failed entry or the
-            # autopilot's failsafe left it (known limit: a pilot's hold looks the same)
-            return tel.mode not in ENTRY_MODES and not ops.chosen_by_failsafe(tel)
-        expected = {
-            Phase.HOLDING: {FlightMode.HOLD},
-            Phase.RETURNING: {FlightMode.RTL, FlightMode.LAND},
-            Phase.LANDING: {FlightMode.LAND},
-        }.get(self.phase)
-        return expected is not None and tel.mode not in expected
+    async def _run(self, running: Running) -> tuple[bool, str]:
+        """One operation's script, reported to ``decide`` however it ends."""
+        op = running.op
+        script = ops.scripts(self)[op]
+        try:
+            result = await script()
+        except asyncio.CancelledError:
+            self._done(running, ok=False, cancelled=True)
+            raise
+        except (VehicleError, ops.Refused) as err:
+            reason = str(err)
+        except Exception as err:  # a bug: answer and log it, do not lose it in a task
+            reason = f"{type(err).__name__}: {err}"
+            self.errors += 1
+        else:
+            latest = result if isinstance(result, Telemetry) else self.link.latest
+            self._done(running, ok=True, latest=latest)
+            return True, f"{op.value}: {self.phase.value}"
+        self._done(running, ok=False, reason=reason)
+        return False, f"{op.value}: {reason}"
 
-    def _check_battery(self, tel: Telemetry, now: float) -> None:
-        if not self.battery_low(tel) or self.phase not in (*VF_PHASES, Phase.HOLDING):
-            return
-        if not self.leaving:
-            self.leaving, self.leave_at = True, now + self.settings.leave_announce_s
-            self.event("battery low: leaving the network", battery=tel.battery_remaining)
-        elif self.leave_at is not None and now >= self.leave_at:
-            # retried (after retry_at) until it is RETURNING; land where it is if RTL keeps
-            # being refused (no home, a geofence): an empty battery must not stay up
-            self.rtl_tries += 1
-            ops.start(self, ops.rtl if self.rtl_tries <= 3 else ops.land)
+    def _done(self, running: Running, ok: bool, reason: str = "", cancelled: bool = False,
+              latest: Telemetry | None = None) -> None:  # fmt: skip
+        self.apply(OpDone(
+            running.seq, running.op, self._clock(), self._mono(), ok, reason, cancelled,
+            latest if latest is not None else self.link.latest,
+        ))  # fmt: skip
 
-    def _check_isolation(self, now: float) -> None:
-        s = self.settings
-        if self.phase in VF_PHASES and now - self.heard_at > s.isolation_timeout_s:
-            if self.config.fleet is None or self.config.fleet.size > 1:
-                self.event("isolated: holding", silent_s=round(now - self.heard_at, 1))
-                ops.start(self, ops.hold, reason="isolated")
-        elif self.phase is Phase.HOLDING and self.hold_reason == "isolated":
-            if now - self.heard_at < 1.0:
-                self.event("heard the network again: resuming")
-                ops.start(self, ops.resume)
-            elif now - (self.held_isolated_at or now) > s.rtl_timeout_s:
-                self.event("still isolated: returning to launch")
-                ops.start(self, ops.rtl)
+    @property
+    def op_name(self) -> str:
+        """The operation under way ("" when none)."""
+        return self.state.op.value if self.state.op is not None else ""
 
-    def _check_unfinished_rejoin(self) -> None:
-        """A hold on the way into velocity control (a takeoff whose OFFBOARD/GUIDED entry
-        failed, a rejoin after a link loss or an autopilot failsafe) is retried, paced by
-        ``retry_at``: the drone hovers meanwhile. A commanded or isolated hold is not."""
-        if self.phase is Phase.HOLDING and self.hold_reason in REJOIN_HOLDS:
-            self.event("entering velocity control again", once_per="rejoin",
-                       reason=self.hold_reason)  # fmt: skip
-            ops.start(self, ops.resume)
-
-    def _check_root(self, now: float, heard: list[NodeState]) -> None:
-        m, s = self.membership, self.settings
-        if self.phase not in VF_PHASES:
-            return
-        if not m.root_lost(heard, now, s.root_timeout_s, s.isolation_timeout_s):
-            return
-        lost = m.root_id
-        others = [x for x in heard if x.channel == m.channel and x.id != lost and in_network(x)]
-        if not others:  # alone: isolation handles it; electing itself would split the channel
-            return
-        winner = m.elect(heard, self.cohesion, now)
-        self.event("root lost: election", lost=lost, winner=winner, epoch=m.epoch)
-
-    def battery_low(self, tel: Telemetry) -> bool:
-        b = tel.battery_remaining
-        return math.isfinite(b) and b < self.settings.low_battery
-
-    # --- vehicle link loss -------------------------------------------------------------
-    def _link_lost(self, mono: float) -> None:
-        if self.op is not None:
-            self.op.cancel()
-        self.stopping = False
-        self.gossip.set_present(False)
-        self._lost_at, self._back_at = mono, math.nan
-        self.set_phase(Phase.LINK_LOST)
-
-    def _while_link_lost(self, mono: float) -> None:
-        """Heard again for a second (fresh telemetry): rejoin as the vehicle's mode allows.
-        Silent for ``link_release_s``: close the link, so that the setpoint stream stops
-        and the autopilot's own failsafe acts even if it still hears us, and reconnect."""
-        if not self.link.healthy:
-            self._back_at = math.nan
-            if mono - self._lost_at > self.settings.link_release_s:
-                self.event("vehicle silent: releasing the link and reconnecting")
-                ops.start(self, ops.release)
-            return
-        if math.isnan(self._back_at):
-            self._back_at = mono
-        elif mono - self._back_at > 1.0 and self.telemetry() is not None:
-            self.gossip.set_present(True)
-            ops.adopt_vehicle_state(self)
+    async def handle_command(self, cmd: Command) -> Ack:
+        m = self.membership
+        point = cmd.point
+        asked = CommandIn(
+            cmd.action, self._clock(), self._mono(), m.is_root, m.channel, point, cmd.channel,
+            point is None or self.inside_fence(point), self.gossip.duplicate_id,
+        )  # fmt: skip
+        actions = self.apply(asked)
+        for action in actions:
+            if isinstance(action, core.Answer):
+                return Ack(cmd.id, self.node_id, action.ok, action.text)
+        op = self.op
+        assert op is not None and any(isinstance(a, core.Start) for a in actions)
+        await asyncio.wait({op}, timeout=self.config.gossip.command_timeout_s * 0.75)
+        if not op.done():
+            return Ack(cmd.id, self.node_id, True, f"{cmd.action.value} in progress")
+        if op.cancelled():
+            replaced = f"{cmd.action.value} replaced by a newer operation"
+            return Ack(cmd.id, self.node_id, False, replaced)
+        return Ack(cmd.id, self.node_id, *op.result())
 
     # --- helpers -----------------------------------------------------------------------
+    def battery_low(self, tel: Telemetry) -> bool:
+        return core.battery_low(tel, self.settings)
+
     def reopen_link(self) -> None:
         if self._reopen is not None:
             self.link = self._reopen()
@@ -440,11 +433,6 @@ class Agent:
             b.x_min + margin <= point[0] <= b.x_max - margin
             and b.y_min + margin <= point[1] <= b.y_max - margin
         )
-
-    def set_phase(self, phase: Phase) -> None:
-        if phase is not self.phase:
-            self.event("phase", old=self.phase.value, new=phase.value)
-            self.phase, self.phase_at = phase, self._mono()
 
     def now(self) -> float:
         return self._clock()

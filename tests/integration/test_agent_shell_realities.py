@@ -8,12 +8,12 @@ import logging
 
 import pytest
 
-from swarmctl.agent.operations import chosen_by_failsafe, vehicle_phase
+from swarmctl.agent.decide import chosen_by_failsafe, vehicle_phase
 from swarmctl.agent.runtime import Phase
 from swarmctl.geo import Enu
 from swarmctl.gossip.messages import Action
 from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
-from tests.unit.agent.test_runtime import config_with, flying, take_off, until
+from tests.integration.test_agent_shell import config_with, flying, take_off, until
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -95,7 +95,7 @@ def test_a_reconnected_agent_tells_a_failsafe_mode_from_a_pilot():
 def test_a_failsafe_that_takes_the_vehicle_from_a_live_agent_is_undone(caplog):
     """The autopilot's own failsafe (the agent stalled: offboard loss) put the drone in a
     hold or a stick mode with no transmitter: the agent takes it back. A pilot's mode
-    change (a transmitter heard) is left alone (test_runtime)."""
+    change (a transmitter heard) is left alone (test_agent_shell)."""
     caplog.set_level(logging.INFO, logger="swarmctl.agent.runtime")
 
     async def main() -> None:

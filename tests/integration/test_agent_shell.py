@@ -1,4 +1,6 @@
-"""The agent (swarmctl.agent.runtime) on fake vehicles, over an in-memory gossip bus.
+"""The agent's shell (swarmctl.agent.runtime: its loops, operations and links around the
+pure ``decide``, which tests/unit/agent/test_decide.py covers on a virtual clock) on fake
+vehicles, over an in-memory gossip bus, in real time.
 
 Each test runs real agents (``launch.run_agent``: gossip, then the agent's loops) on a
 ``FakeLink`` that moves in real time, plus a ground node that watches the bus and sends

@@ -1,0 +1,654 @@
+"""The agent's decisions as one pure transition function: ``decide(state, event, rules)``.
+
+Everything the agent decides (its phase, its holds and why, which flight operation runs,
+the failsafes of SPEC 6, the answers to commands) is a function of an immutable
+``AgentState`` and one input: a ``Sense`` of the vehicle and the network (every
+supervisor tick), an ``OpDone`` (an operation ended), or a ``CommandIn``. It returns the
+next state and the ``Action``s the shell must perform (start or cancel an operation, a
+best-effort vehicle command, withdraw or announce its presence, elect a root, answer a
+command, log). No I/O, no clock (times come in the inputs), no hidden fields: the shell
+(``runtime.Agent``) gathers inputs and performs actions, nothing else.
+
+Every phase change goes through ``TRANSITIONS``, the table docs/agent.md's diagram is
+checked against (tests/unit/agent/test_decide.py).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from dataclasses import dataclass, field, replace
+
+from swarmctl.agent.phases import AIRBORNE, VF_PHASES, Phase
+from swarmctl.agent.settings import AgentSettings
+from swarmctl.gossip.messages import Action as Ask
+from swarmctl.gossip.messages import Role
+from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
+
+
+class Hold(enum.StrEnum):
+    """Why the drone holds."""
+
+    COMMAND = "command"
+    ISOLATED = "isolated"
+    TAKEOFF_FAILED = "takeoff failed"  # up, but its entry into velocity control failed
+    LINK_RESTORED = "link restored"
+    AUTOPILOT_FAILSAFE = "autopilot failsafe"
+
+
+# holds the agent entered on its way (back) into velocity control: retried until it is in
+REJOIN_HOLDS = frozenset({Hold.TAKEOFF_FAILED, Hold.LINK_RESTORED, Hold.AUTOPILOT_FAILSAFE})
+# the modes such a hold may show (the take-off's, the hold's, the one it is entering)
+ENTRY_MODES = frozenset({FlightMode.HOLD, FlightMode.GUIDED, FlightMode.TAKEOFF})
+
+
+class Op(enum.StrEnum):
+    """The flight operations, one at a time (the shell runs each as a task)."""
+
+    CONNECT = "connect"
+    TAKEOFF = "takeoff"
+    HOLD = "hold"
+    RESUME = "resume"
+    LAND = "land"
+    RTL = "rtl"
+    RELEASE = "release"
+
+
+# operations that take the drone out of velocity control: no VF setpoint while they run
+LEAVING_VF = frozenset({Op.HOLD, Op.LAND, Op.RTL})
+FLIGHT = {Ask.TAKEOFF: Op.TAKEOFF, Ask.HOLD: Op.HOLD, Ask.RESUME: Op.RESUME,
+          Ask.LAND: Op.LAND, Ask.RTL: Op.RTL}  # fmt: skip
+
+# every phase change the agent makes, and why: docs/agent.md's diagram is this table
+TRANSITIONS: dict[tuple[Phase, Phase], str] = {
+    (Phase.CONNECTING, Phase.ON_GROUND): "heartbeat, ready, on the ground",
+    (Phase.CONNECTING, Phase.JOINING): "ready, airborne in GUIDED/OFFBOARD or a hold: rejoin",
+    (Phase.CONNECTING, Phase.PILOT): "ready, airborne in a pilot's mode",
+    (Phase.CONNECTING, Phase.RETURNING): "ready, airborne in an RTL",
+    (Phase.CONNECTING, Phase.LANDING): "ready, airborne landing",
+    (Phase.ON_GROUND, Phase.TAKING_OFF): "takeoff command or auto_takeoff",
+    (Phase.TAKING_OFF, Phase.JOINING): "armed, climbed to its layer, in GUIDED/OFFBOARD",
+    (Phase.TAKING_OFF, Phase.ON_GROUND): "arm refused or take-off failed on the ground",
+    (Phase.TAKING_OFF, Phase.HOLDING): "airborne, but GUIDED/OFFBOARD refused (hover, retry)"
+    " or a hold command",
+    (Phase.JOINING, Phase.MONITORING): "its root's beacon heard (a root: at once)",
+    (Phase.JOINING, Phase.HOLDING): "hold command, isolated, autopilot failsafe",
+    (Phase.MONITORING, Phase.HOLDING): "hold command, isolated, autopilot failsafe",
+    (Phase.HOLDING, Phase.JOINING): "resume, heard again, entry retried",
+    (Phase.PILOT, Phase.JOINING): "resume command",
+    (Phase.RETURNING, Phase.JOINING): "resume command",
+    (Phase.LANDING, Phase.JOINING): "resume command",
+    (Phase.JOINING, Phase.LANDING): "land command, low battery after 3 refused RTLs",
+    (Phase.MONITORING, Phase.LANDING): "land command, low battery after 3 refused RTLs",
+    (Phase.HOLDING, Phase.LANDING): "land command, low battery after 3 refused RTLs",
+    (Phase.PILOT, Phase.LANDING): "land command",
+    (Phase.RETURNING, Phase.LANDING): "land command",
+    (Phase.TAKING_OFF, Phase.LANDING): "land command",
+    (Phase.JOINING, Phase.RETURNING): "rtl command, low battery",
+    (Phase.MONITORING, Phase.RETURNING): "rtl command, low battery",
+    (Phase.HOLDING, Phase.RETURNING): "rtl command, low battery, isolated for rtl_timeout_s",
+    (Phase.PILOT, Phase.RETURNING): "rtl command",
+    (Phase.LANDING, Phase.RETURNING): "rtl command",
+    (Phase.TAKING_OFF, Phase.RETURNING): "rtl command",
+    (Phase.PILOT, Phase.HOLDING): "hold command",
+    (Phase.RETURNING, Phase.HOLDING): "hold command",
+    (Phase.LANDING, Phase.HOLDING): "hold command",
+    (Phase.JOINING, Phase.PILOT): "mode changed by someone else",
+    (Phase.MONITORING, Phase.PILOT): "mode changed by someone else",
+    (Phase.HOLDING, Phase.PILOT): "mode changed by someone else",
+    (Phase.RETURNING, Phase.PILOT): "mode changed by someone else",
+    (Phase.LANDING, Phase.PILOT): "mode changed by someone else",
+    **{(p, Phase.ON_GROUND): "disarmed on the ground" for p in Phase if p in AIRBORNE},
+    # (connecting, the connect operation itself waits for the vehicle)
+    **{(p, Phase.LINK_LOST): "vehicle silent" for p in Phase
+       if p not in (Phase.LINK_LOST, Phase.CONNECTING)},
+    (Phase.LINK_LOST, Phase.ON_GROUND): "heard again, on the ground",
+    (Phase.LINK_LOST, Phase.HOLDING): "heard again, in GUIDED/OFFBOARD or a hold: rejoin",
+    (Phase.LINK_LOST, Phase.PILOT): "heard again, in a pilot's mode",
+    (Phase.LINK_LOST, Phase.RETURNING): "heard again, in an RTL",
+    (Phase.LINK_LOST, Phase.LANDING): "heard again, landing",
+    (Phase.LINK_LOST, Phase.CONNECTING): "silent for link_release_s: a fresh link",
+}
+
+
+@dataclass(frozen=True)
+class Rules:
+    """What the decisions depend on besides the state: the agent's settings."""
+
+    node_id: int
+    settings: AgentSettings
+    fleet_size: int | None  # None: no fleet section (a single drone is never isolated)
+
+
+@dataclass(frozen=True)
+class Running:
+    """The operation under way; ``seq`` tells its end from a replaced one's."""
+
+    op: Op
+    seq: int
+    hold: Hold = Hold.COMMAND  # the reason a HOLD operation holds for
+
+
+@dataclass(frozen=True)
+class AgentState:
+    phase: Phase = Phase.CONNECTING
+    phase_at: float = 0.0  # monotonic time of the last phase change
+    hold: Hold | None = None  # why it holds, while HOLDING (a hold under way: Running.hold)
+    running: Running | None = None
+    op_seq: int = 0
+    took_off: bool = False  # auto_takeoff acts once: a drone that landed stays landed
+    leaving: bool = False  # battery low: announced, then RTL
+    leave_at: float | None = None  # shared clock: RTL from then on
+    rtl_tries: int = 0
+    heard_at: float = 0.0  # shared clock: last time it heard its root or its channel
+    held_isolated_at: float | None = None
+    retry_at: float = -math.inf  # monotonic: no failsafe operation before this
+    lost_at: float | None = None  # monotonic: the vehicle went silent
+    back_at: float | None = None  # monotonic: heard again since
+
+    @property
+    def stopping(self) -> bool:
+        """A hold, land or RTL is under way: no VF setpoints meanwhile."""
+        return self.running is not None and self.running.op in LEAVING_VF
+
+    @property
+    def op(self) -> Op | None:
+        return self.running.op if self.running is not None else None
+
+
+def initial(now: float, mono: float) -> AgentState:
+    return AgentState(phase_at=mono, heard_at=now)
+
+
+# --- inputs ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Sense:
+    """What the shell gathered at a supervisor tick."""
+
+    now: float  # the fleet's shared clock
+    mono: float  # the monotonic clock telemetry is stamped with
+    tel: Telemetry | None  # fresh and finite, else None
+    latest: Telemetry | None  # the newest snapshot however old (a rejoin decides on it)
+    link_healthy: bool  # heartbeats arrive
+    streaming: bool  # the setpoint stream runs (the vehicle is in GUIDED/OFFBOARD)
+    heard_network: bool  # heard its root or a member of its channel (a root: anybody)
+    root_known: bool  # a root, or a monitor that heard its root's beacon
+    root_lost: bool  # Membership.root_lost: the root is silent or leaving
+    others_in_channel: bool  # members of its channel in the network, the lost root aside
+    duplicate_id: bool = False  # another node announces this drone's id
+
+
+@dataclass(frozen=True)
+class OpDone:
+    """An operation ended: done, failed (``reason``) or cancelled (replaced, link lost)."""
+
+    seq: int
+    op: Op
+    now: float
+    mono: float
+    ok: bool
+    reason: str = ""
+    cancelled: bool = False
+    latest: Telemetry | None = None  # the vehicle as it was at the end
+
+
+@dataclass(frozen=True)
+class CommandIn:
+    """A verified command (flight, relocation, channel) for this drone."""
+
+    action: Ask
+    now: float
+    mono: float
+    is_root: bool
+    channel: int
+    point: tuple[float, float] | None = None
+    target_channel: int | None = None
+    inside_fence: bool = True  # the relocation point is inside the geofence (margin R)
+    duplicate_id: bool = False  # another node announces this drone's id
+
+
+Input = Sense | OpDone | CommandIn
+
+
+# --- actions -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Start:
+    """Run operation ``op`` (cancelling a different one); ``for_command``: answer with it."""
+
+    running: Running
+    for_command: bool = False
+
+
+@dataclass(frozen=True)
+class Cancel:
+    """Cancel the running operation (the vehicle went silent)."""
+
+
+@dataclass(frozen=True)
+class BestEffort:
+    """A vehicle command whose failure changes nothing (clean-up after a failed take-off)."""
+
+    command: str  # "hold" or "disarm"
+
+
+@dataclass(frozen=True)
+class Present:
+    """Announce (True) or withdraw (False) this drone's liveliness in the network."""
+
+    alive: bool
+
+
+@dataclass(frozen=True)
+class Elect:
+    """Its root is lost and other members are heard: elect a new root (Membership.elect)."""
+
+
+@dataclass(frozen=True)
+class Rejoined:
+    """Entered velocity control at ``now``: the root-loss grace starts (Membership)."""
+
+    now: float
+
+
+@dataclass(frozen=True)
+class Relocate:
+    point: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class TakeChannel:
+    channel: int
+
+
+@dataclass(frozen=True)
+class Answer:
+    ok: bool
+    text: str
+
+
+@dataclass(frozen=True)
+class Log:
+    what: str
+    fields: dict[str, object] = field(default_factory=dict)
+    level: int = logging.INFO
+    once_per: str | None = None  # at most one such line per LOG_EVERY_S
+
+
+Do = (Start | Cancel | BestEffort | Present | Elect | Rejoined | Relocate | TakeChannel | Answer
+      | Log)  # fmt: skip
+
+
+class IllegalTransition(AssertionError):
+    """A phase change missing from TRANSITIONS: a bug in decide, never the vehicle's doing."""
+
+
+# --- the transition function -------------------------------------------------------------
+def decide(state: AgentState, event: Input, rules: Rules) -> tuple[AgentState, list[Do]]:
+    out: list[Do] = []
+    if isinstance(event, Sense):
+        state = _sense(state, event, rules, out)
+    elif isinstance(event, OpDone):
+        state = _op_done(state, event, rules, out)
+    else:
+        state = _command(state, event, rules, out)
+    return state, out
+
+
+def _goto(state: AgentState, phase: Phase, mono: float, out: list[Do]) -> AgentState:
+    if phase is state.phase:
+        return state
+    if (state.phase, phase) not in TRANSITIONS:
+        raise IllegalTransition(f"{state.phase.value} -> {phase.value}")
+    out.append(Log("phase", {"old": state.phase.value, "new": phase.value}))
+    hold = state.hold if phase is Phase.HOLDING else None
+    return replace(state, phase=phase, phase_at=mono, hold=hold)
+
+
+def _start(
+    state: AgentState, op: Op, mono: float, out: list[Do], hold: Hold = Hold.COMMAND,
+    command: bool = False,
+) -> AgentState:
+    """Start ``op`` (the shell cancels a different one still running), unless the same
+    one runs already: then it is joined."""
+    if state.running is not None and state.running.op is op:
+        if command:
+            out.append(Start(state.running, for_command=True))
+        return state
+    running = Running(op, state.op_seq + 1, hold)
+    out.append(Start(running, for_command=command))
+    state = replace(state, running=running, op_seq=running.seq)
+    if op is Op.TAKEOFF:
+        state = _goto(state, Phase.TAKING_OFF, mono, out)
+    return state
+
+
+# --- the supervisor tick -----------------------------------------------------------------
+def _sense(state: AgentState, s: Sense, rules: Rules, out: list[Do]) -> AgentState:
+    cfg = rules.settings
+    busy = state.running is not None
+    if s.heard_network:
+        state = replace(state, heard_at=max(state.heard_at, s.now))
+    if state.phase is Phase.CONNECTING:
+        return state if busy else _start(state, Op.CONNECT, s.mono, out)
+    if state.phase is Phase.ON_GROUND and cfg.auto_takeoff and not state.took_off:
+        if busy or s.mono < state.retry_at:  # a refused takeoff: again after a pause
+            return state
+        if s.duplicate_id:
+            return _failed(state, Op.TAKEOFF, _duplicate(rules.node_id), s.mono, rules, out)
+        return _start(state, Op.TAKEOFF, s.mono, out)
+    if state.phase is not Phase.LINK_LOST and not s.link_healthy:
+        if busy:
+            out.append(Cancel())
+        out.append(Present(False))
+        state = replace(state, running=None, lost_at=s.mono, back_at=None)
+        return _goto(state, Phase.LINK_LOST, s.mono, out)
+    if state.phase is Phase.LINK_LOST:
+        return _while_link_lost(state, s, rules, out)
+    tel = s.tel
+    if tel is not None and state.phase is Phase.JOINING and s.root_known:
+        state = _goto(state, Phase.MONITORING, s.mono, out)
+    if tel is None or busy:
+        return state
+    if state.phase in AIRBORNE and tel.landed is LandedState.ON_GROUND and not tel.armed:
+        # before the take-over check: PX4 goes back to OFFBOARD on disarm, which is a
+        # landing, not a pilot
+        state = replace(state, leaving=state.leaving and battery_low(tel, cfg))
+        return _goto(state, Phase.ON_GROUND, s.mono, out)
+    if taken_over(state, tel, s.streaming):
+        if chosen_by_failsafe(tel) and state.phase in VF_PHASES:
+            # the autopilot's offboard-loss failsafe (this agent stalled), not a pilot
+            out.append(Log("autopilot failsafe took the vehicle: taking it back",
+                           {"mode": tel.mode.value}))  # fmt: skip
+            return _adopt(state, tel, Hold.AUTOPILOT_FAILSAFE, s.mono, out)
+        out.append(Log("control lost: hands off until resume", {"mode": tel.mode.value}))
+        return _goto(state, Phase.PILOT, s.mono, out)  # someone else flies it: never fight
+    if s.mono < state.retry_at:
+        return state
+    state = _check_battery(state, tel, s, rules, out)
+    state = _check_isolation(state, s, rules, out)
+    state = _check_unfinished_rejoin(state, s.mono, out)
+    if state.phase in VF_PHASES and s.root_lost and s.others_in_channel:
+        # alone, isolation handles it: electing itself would split the channel
+        out.append(Elect())
+    return state
+
+
+def taken_over(state: AgentState, tel: Telemetry, streaming: bool) -> bool:
+    """The autopilot is in a mode this agent did not put it in (judged on telemetry from
+    at least a second after the agent's own last change)."""
+    if state.stopping or tel.time_s < state.phase_at + 1.0:
+        return False
+    if state.phase in VF_PHASES:
+        return not streaming
+    if state.phase is Phase.HOLDING and state.hold in REJOIN_HOLDS:
+        # on its way into velocity control: where a take-off, a failed entry or the
+        # autopilot's failsafe left it (known limit: a pilot's hold looks the same)
+        return tel.mode not in ENTRY_MODES and not chosen_by_failsafe(tel)
+    expected = {
+        Phase.HOLDING: {FlightMode.HOLD},
+        Phase.RETURNING: {FlightMode.RTL, FlightMode.LAND},
+        Phase.LANDING: {FlightMode.LAND},
+    }.get(state.phase)
+    return expected is not None and tel.mode not in expected
+
+
+def _check_battery(
+    state: AgentState, tel: Telemetry, s: Sense, rules: Rules, out: list[Do]
+) -> AgentState:
+    cfg = rules.settings
+    if not battery_low(tel, cfg) or state.phase not in (*VF_PHASES, Phase.HOLDING):
+        return state
+    if not state.leaving:
+        out.append(Log("battery low: leaving the network", {"battery": tel.battery_remaining}))
+        return replace(state, leaving=True, leave_at=s.now + cfg.leave_announce_s)
+    if state.leave_at is not None and s.now >= state.leave_at:
+        # retried (after retry_at) until it is RETURNING; land where it is if RTL keeps
+        # being refused (no home, a geofence): an empty battery must not stay up
+        tries = state.rtl_tries + 1
+        state = replace(state, rtl_tries=tries)
+        return _start(state, Op.RTL if tries <= 3 else Op.LAND, s.mono, out)
+    return state
+
+
+def _check_isolation(state: AgentState, s: Sense, rules: Rules, out: list[Do]) -> AgentState:
+    cfg = rules.settings
+    silent = s.now - state.heard_at
+    if state.phase in VF_PHASES and silent > cfg.isolation_timeout_s:
+        if rules.fleet_size is None or rules.fleet_size > 1:
+            out.append(Log("isolated: holding", {"silent_s": round(silent, 1)}))
+            return _start(state, Op.HOLD, s.mono, out, hold=Hold.ISOLATED)
+    elif state.phase is Phase.HOLDING and state.hold is Hold.ISOLATED:
+        if silent < 1.0:
+            out.append(Log("heard the network again: resuming"))
+            return _start(state, Op.RESUME, s.mono, out)
+        held_at = state.held_isolated_at if state.held_isolated_at is not None else s.now
+        if s.now - held_at > cfg.rtl_timeout_s:
+            out.append(Log("still isolated: returning to launch"))
+            return _start(state, Op.RTL, s.mono, out)
+    return state
+
+
+def _check_unfinished_rejoin(state: AgentState, mono: float, out: list[Do]) -> AgentState:
+    """A hold on the way into velocity control (a takeoff whose GUIDED/OFFBOARD entry
+    failed, a rejoin after a link loss or an autopilot failsafe) is retried, paced by
+    ``retry_at``: the drone hovers meanwhile. A commanded or isolated hold is not."""
+    if state.phase is Phase.HOLDING and state.hold in REJOIN_HOLDS:
+        out.append(Log("entering velocity control again", {"reason": state.hold},
+                       once_per="rejoin"))  # fmt: skip
+        return _start(state, Op.RESUME, mono, out)
+    return state
+
+
+def _while_link_lost(state: AgentState, s: Sense, rules: Rules, out: list[Do]) -> AgentState:
+    """Heard again for a second (fresh telemetry): rejoin as the vehicle's mode allows.
+    Silent for ``link_release_s``: close the link, so that the setpoint stream stops and
+    the autopilot's own failsafe acts even if it still hears us, and reconnect."""
+    if not s.link_healthy:
+        state = replace(state, back_at=None)
+        lost_at = state.lost_at if state.lost_at is not None else s.mono
+        if s.mono - lost_at > rules.settings.link_release_s and state.op is not Op.RELEASE:
+            out.append(Log("vehicle silent: releasing the link and reconnecting"))
+            state = _start(state, Op.RELEASE, s.mono, out)
+        return state
+    if state.back_at is None:
+        return replace(state, back_at=s.mono)
+    if s.mono - state.back_at > 1.0 and s.tel is not None and state.running is None:
+        out.append(Present(True))
+        return _adopt(state, s.latest, Hold.LINK_RESTORED, s.mono, out)
+    return state
+
+
+def _adopt(
+    state: AgentState, tel: Telemetry | None, reason: Hold, mono: float, out: list[Do]
+) -> AgentState:
+    """After the link came back (or a failsafe of the autopilot took the vehicle from a
+    live agent): rejoin, or follow what the vehicle does."""
+    phase = vehicle_phase(tel) if tel is not None else Phase.ON_GROUND
+    if phase is not None:
+        return _goto(state, phase, mono, out)
+    state = _goto(replace(state, hold=reason), Phase.HOLDING, mono, out)
+    return _start(replace(state, hold=reason), Op.RESUME, mono, out)
+
+
+# --- an operation ended ------------------------------------------------------------------
+def _op_done(state: AgentState, d: OpDone, rules: Rules, out: list[Do]) -> AgentState:
+    running = state.running if state.running is not None and state.running.seq == d.seq else None
+    if running is not None:
+        state = replace(state, running=None)
+    if d.ok:
+        # a replaced operation that finished anyway changes nothing: its successor decides
+        return state if running is None else _succeeded(state, d, running, out)
+    if d.op is Op.TAKEOFF:
+        state = _takeoff_failed(state, d, out)
+    elif d.op is Op.RELEASE:
+        state = _goto(state, Phase.CONNECTING, d.mono, out)
+    if d.cancelled:
+        return state
+    return _failed(state, d.op, d.reason, d.mono, rules, out)
+
+
+def _failed(
+    state: AgentState, op: Op, reason: str, mono: float, rules: Rules, out: list[Do]
+) -> AgentState:
+    """A failed operation: logged once, and no failsafe operation for ``reconnect_s``."""
+    out.append(Log("operation failed", {"operation": op.value, "error": reason},
+                   once_per=f"op {op.value}"))  # fmt: skip
+    return replace(state, retry_at=mono + rules.settings.reconnect_s)
+
+
+def _duplicate(me: int) -> str:
+    return f"another node announces id {me}: not taking off"
+
+
+def _succeeded(state: AgentState, d: OpDone, running: Running, out: list[Do]) -> AgentState:
+    if d.op is Op.CONNECT:
+        out.append(Present(True))
+        phase = vehicle_phase(d.latest) if d.latest is not None else Phase.ON_GROUND
+        if phase is None:
+            out.append(Log("vehicle already airborne: rejoining"))
+            return _start(state, Op.RESUME, d.mono, out)
+        return _goto(state, phase, d.mono, out)
+    if d.op in (Op.TAKEOFF, Op.RESUME):
+        out.append(Rejoined(d.now))
+        state = replace(state, took_off=state.took_off or d.op is Op.TAKEOFF,
+                        held_isolated_at=None, heard_at=d.now)  # fmt: skip
+        return _goto(state, Phase.JOINING, d.mono, out)
+    if d.op is Op.RELEASE:
+        return _goto(state, Phase.CONNECTING, d.mono, out)
+    if d.op is Op.HOLD:
+        state = replace(state, hold=running.hold)
+        isolated = running.hold is Hold.ISOLATED
+        state = replace(state, held_isolated_at=d.now if isolated else None)
+        return _goto(state, Phase.HOLDING, d.mono, out)
+    phase = Phase.LANDING if d.op is Op.LAND else Phase.RETURNING
+    return _goto(replace(state, held_isolated_at=None), phase, d.mono, out)
+
+
+def _takeoff_failed(state: AgentState, d: OpDone, out: list[Do]) -> AgentState:
+    """Up but not (yet) in velocity control: hover, and the supervisor enters it again;
+    still on the ground: disarm (never left armed on the ground), and auto_takeoff tries
+    again after ``reconnect_s``. A cancelled take-off (a newer command) sends nothing."""
+    airborne = d.latest is not None and is_airborne(d.latest)
+    state = replace(state, took_off=state.took_off or airborne)
+    if state.phase is not Phase.TAKING_OFF:  # the link was lost meanwhile: it decides
+        return state
+    if airborne:
+        state = _goto(replace(state, hold=Hold.TAKEOFF_FAILED), Phase.HOLDING, d.mono, out)
+    else:
+        state = _goto(state, Phase.ON_GROUND, d.mono, out)
+    if not d.cancelled:
+        out.append(BestEffort("hold" if airborne else "disarm"))
+    return state
+
+
+# --- commands ----------------------------------------------------------------------------
+def _command(state: AgentState, c: CommandIn, rules: Rules, out: list[Do]) -> AgentState:
+    me = rules.node_id
+    if c.action is Ask.RELOCATE:
+        if c.point is None:
+            out.append(Answer(False, "no point given"))
+        elif not c.is_root:
+            out.append(Answer(False, f"not the root of channel {c.channel}"))
+        elif not c.inside_fence:
+            out.append(Answer(False, f"target {c.point} is outside the geofence"))
+        else:
+            out += [Relocate(c.point), Log("relocating", {"target": c.point}),
+                    Answer(True, f"relocating channel {c.channel}")]  # fmt: skip
+        return state
+    if c.action in (Ask.SET_CHANNEL, Ask.MERGE_INTO):
+        if c.target_channel is None:
+            out.append(Answer(False, "no channel given"))
+            return state
+        role = Role.ROOT if c.target_channel == me else Role.MONITOR
+        out += [TakeChannel(c.target_channel),
+                Log("channel", {"channel": c.target_channel, "root": role is Role.ROOT}),
+                Answer(True, f"channel {c.target_channel} as {role.value}")]  # fmt: skip
+        return state
+    answer = already(state, c.action, c.duplicate_id, me)
+    if answer is not None:
+        out.append(Answer(*answer))
+        return state
+    return _start(state, FLIGHT[c.action], c.mono, out, command=True)
+
+
+def already(state: AgentState, action: Ask, duplicate_id: bool, me: int) -> tuple[bool, str] | None:
+    """The answer when the action needs no operation (done already, or impossible now)."""
+    phase, airborne = state.phase, state.phase in AIRBORNE
+    if state.op is FLIGHT[action]:
+        return None  # the same operation again: wait on it
+    if phase in (Phase.CONNECTING, Phase.LINK_LOST):
+        return False, f"vehicle not available ({phase.value})"
+    if action is Ask.TAKEOFF:
+        if airborne or phase is Phase.TAKING_OFF:
+            return True, f"already airborne ({phase.value})"
+        if duplicate_id:
+            return False, _duplicate(me)
+        return None
+    if not airborne and phase is not Phase.TAKING_OFF:
+        if action is Ask.LAND:
+            return True, "already on the ground"
+        return False, f"on the ground: send {Ask.TAKEOFF.value} first"
+    done = {
+        Ask.HOLD: phase is Phase.HOLDING and state.hold is Hold.COMMAND,
+        Ask.RESUME: phase in VF_PHASES,
+        Ask.LAND: phase is Phase.LANDING,
+        Ask.RTL: phase is Phase.RETURNING,
+    }
+    if done[action]:
+        return True, f"already {phase.value}"
+    if action is Ask.RESUME and state.leaving:
+        return False, "leaving the network (low battery)"
+    return None
+
+
+# --- what the vehicle says ---------------------------------------------------------------
+def battery_low(tel: Telemetry, settings: AgentSettings) -> bool:
+    b = tel.battery_remaining
+    return math.isfinite(b) and b < settings.low_battery
+
+
+def is_airborne(tel: Telemetry) -> bool:
+    if tel.landed is LandedState.UNKNOWN:
+        return tel.altitude_rel_m > 2.0
+    return tel.landed is not LandedState.ON_GROUND
+
+
+def chosen_by_failsafe(tel: Telemetry) -> bool:
+    """The autopilot's failsafe, not a pilot, put the vehicle in this hold or stick mode:
+    the autopilot says a failsafe acts (PX4: system status CRITICAL), or it is a stick mode
+    with no transmitter heard (PX4's offboard-loss Position mode with COM_OBL_RC_ACT=0 and
+    no RC: nobody is flying it, and it sinks)."""
+    if tel.mode not in (FlightMode.HOLD, FlightMode.MANUAL):
+        return False
+    return tel.failsafe or (tel.mode is FlightMode.MANUAL and tel.rc_link is False)
+
+
+def vehicle_phase(tel: Telemetry) -> Phase | None:
+    """What a (re)connected vehicle is doing, as a phase; None: take control back (it is
+    in GUIDED/OFFBOARD or in a hold, the agent's or the autopilot's failsafe's, or in a
+    stick mode a failsafe chose). A pilot's mode, or an RTL or landing the autopilot
+    chose, is left alone."""
+    if not is_airborne(tel):
+        return Phase.ON_GROUND
+    if tel.mode in (FlightMode.GUIDED, FlightMode.HOLD) or chosen_by_failsafe(tel):
+        return None
+    return {FlightMode.RTL: Phase.RETURNING, FlightMode.LAND: Phase.LANDING}.get(
+        tel.mode, Phase.PILOT
+    )
+
+
+def transition_table() -> str:
+    """TRANSITIONS as the Markdown table of docs/agent.md (one row per reason, its phases
+    joined): ``python -m swarmctl.agent.decide`` prints it; a test keeps the two equal."""
+    rows: dict[tuple[Phase, str], list[Phase]] = {}
+    for (old, new), why in TRANSITIONS.items():
+        rows.setdefault((new, why), []).append(old)
+    lines = ["| from | to | when |", "|---|---|---|"]
+    for (new, why), olds in rows.items():
+        lines.append(f"| {', '.join(p.value for p in olds)} | {new.value} | {why} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(transition_table())

@@ -1,0 +1,607 @@
+"""The agent's decisions (swarmctl.agent.decide) on a virtual clock: no loops, no sleeps.
+
+A ``Drive`` feeds ``decide`` what the shell would (supervisor ticks, operations ending,
+commands) and keeps what it answers. Every transition of ``TRANSITIONS`` is reached by a
+scenario here (the last test checks that), and so is every row of docs/agent.md's
+failsafe table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from swarmctl.agent import decide as core
+from swarmctl.agent.decide import Hold, Op, Phase
+from swarmctl.agent.phases import AIRBORNE
+from swarmctl.config import load_config
+from swarmctl.geo import Enu
+from swarmctl.gossip.messages import Action
+from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
+
+SETTINGS = load_config("configs/live.yaml").agent
+ME = 3
+SEEN: set[tuple[Phase, Phase]] = set()  # every transition any Drive made
+
+
+def telemetry(
+    t: float,
+    mode: FlightMode = FlightMode.GUIDED,
+    landed: LandedState = LandedState.IN_AIR,
+    armed: bool = True,
+    battery: float = 0.9,
+    alt: float = 20.0,
+    failsafe: bool = False,
+    rc_link: bool | None = None,
+) -> Telemetry:
+    return Telemetry(
+        time_s=t, position=Enu(300.0, 300.0, alt), altitude_rel_m=alt, velocity=Enu(0, 0, 0),
+        heading_deg=0.0, armed=armed, mode=mode, landed=landed, battery_remaining=battery,
+        battery_voltage_v=math.nan, gps_fix=3, satellites=12, failsafe=failsafe,
+        rc_link=rc_link,
+    )  # fmt: skip
+
+
+ON_GROUND = {"landed": LandedState.ON_GROUND, "armed": False, "alt": 0.0}
+
+
+@dataclass
+class Drive:
+    """One agent's decisions, driven by hand on a virtual clock."""
+
+    fleet_size: int | None = 5
+    auto_takeoff: bool = False
+    now: float = 10_000.0  # the shared clock
+    mono: float = 500.0  # the monotonic clock
+    vehicle: dict = field(default_factory=dict)  # telemetry() keywords of the vehicle now
+    root_known: bool = True  # the network: its root's beacon is heard
+    actions: list[core.Do] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        settings = msgspec.structs.replace(SETTINGS, auto_takeoff=self.auto_takeoff)
+        self.rules = core.Rules(ME, settings, self.fleet_size)
+        self.state = core.initial(self.now, self.mono)
+
+    def feed(self, event: core.Input) -> list[core.Do]:
+        before = self.state.phase
+        self.state, out = core.decide(self.state, event, self.rules)
+        for a in out:
+            if isinstance(a, core.Log) and a.what == "phase":
+                SEEN.add((Phase(a.fields["old"]), Phase(a.fields["new"])))
+        assert self.state.phase is before or (before, self.state.phase) in core.TRANSITIONS
+        self.actions += out
+        return out
+
+    def wait(self, seconds: float) -> None:
+        self.now += seconds
+        self.mono += seconds
+
+    def tel(self) -> Telemetry:
+        return telemetry(self.mono, **self.vehicle)
+
+    def sense(self, healthy: bool = True, fresh: bool = True, streaming: bool | None = None,
+              network: bool = True, root_known: bool | None = None, root_lost: bool = False,
+              others: bool = True, duplicate: bool = False) -> list[core.Do]:  # fmt: skip
+        tel = self.tel()
+        root_known = self.root_known if root_known is None else root_known
+        if streaming is None:  # the link streams while the vehicle is in GUIDED/OFFBOARD
+            streaming = tel.mode is FlightMode.GUIDED and self.state.phase in core.VF_PHASES
+        return self.feed(core.Sense(
+            self.now, self.mono, tel if fresh and healthy else None, tel, healthy, streaming,
+            network, root_known, root_lost, others, duplicate,
+        ))  # fmt: skip
+
+    def tick(self, seconds: float, **kw) -> list[core.Do]:
+        """Supervisor ticks (every 0.2 s) for ``seconds``; everything they returned."""
+        out: list[core.Do] = []
+        for _ in range(round(seconds / 0.2)):
+            self.wait(0.2)
+            out += self.sense(**kw)
+        return out
+
+    def end(self, op: Op, ok: bool = True, reason: str = "", cancelled: bool = False,
+            seq: int | None = None) -> list[core.Do]:  # fmt: skip
+        running = self.state.running
+        assert seq is not None or (running is not None and running.op is op), (op, running)
+        return self.feed(core.OpDone(
+            seq if seq is not None else running.seq, op, self.now, self.mono, ok, reason,
+            cancelled, self.tel(),
+        ))  # fmt: skip
+
+    def command(self, action: Action, is_root: bool = False, **kw) -> list[core.Do]:
+        return self.feed(core.CommandIn(action, self.now, self.mono, is_root, 0, **kw))
+
+    # --- getting somewhere ----------------------------------------------------------------
+    def connected(self, **vehicle) -> Drive:
+        self.vehicle = vehicle or dict(ON_GROUND)
+        assert started(self.sense()) == [Op.CONNECT]
+        self.end(Op.CONNECT)
+        return self
+
+    def flying(self, monitoring: bool = True) -> Drive:
+        """Connected, taken off by command, joining, and (once its root is heard) monitoring."""
+        self.connected()
+        assert started(self.command(Action.TAKEOFF)) == [Op.TAKEOFF]
+        self.vehicle = {}
+        self.end(Op.TAKEOFF)
+        assert self.state.phase is Phase.JOINING
+        if monitoring:
+            self.wait(0.2)
+            self.sense(root_known=True)
+            assert self.state.phase is Phase.MONITORING
+        return self
+
+    def reach(self, phase: Phase) -> Drive:
+        """The drone in ``phase``, by the usual way there."""
+        if phase is Phase.CONNECTING:
+            return self
+        if phase is Phase.ON_GROUND:
+            return self.connected()
+        if phase is Phase.TAKING_OFF:
+            self.connected().command(Action.TAKEOFF)
+            return self
+        self.flying(monitoring=phase is not Phase.JOINING)
+        self.root_known = phase is not Phase.JOINING  # joining: no beacon heard yet
+        if phase in core.VF_PHASES:
+            return self
+        if phase is Phase.LINK_LOST:
+            self.wait(0.2)
+            self.sense(healthy=False)
+            return self
+        action = {Phase.HOLDING: Action.HOLD, Phase.LANDING: Action.LAND,
+                  Phase.RETURNING: Action.RTL}.get(phase)  # fmt: skip
+        if action is not None:
+            op = started(self.command(action))[0]
+            self.vehicle = {"mode": {Action.HOLD: FlightMode.HOLD, Action.LAND: FlightMode.LAND,
+                                     Action.RTL: FlightMode.RTL}[action]}  # fmt: skip
+            self.end(op)
+            return self
+        assert phase is Phase.PILOT
+        self.vehicle = {"mode": FlightMode.MANUAL, "rc_link": True}
+        self.tick(1.4)
+        assert self.state.phase is Phase.PILOT
+        return self
+
+
+def started(actions: list[core.Do]) -> list[Op]:
+    return [a.running.op for a in actions if isinstance(a, core.Start)]
+
+
+def answers(actions: list[core.Do]) -> list[tuple[bool, str]]:
+    return [(a.ok, a.text) for a in actions if isinstance(a, core.Answer)]
+
+
+def logged(actions: list[core.Do]) -> list[str]:
+    return [a.what for a in actions if isinstance(a, core.Log)]
+
+
+# --- connecting ------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("vehicle", "phase", "then"),
+    [
+        (ON_GROUND, Phase.ON_GROUND, []),
+        ({"mode": FlightMode.GUIDED}, Phase.CONNECTING, [Op.RESUME]),  # rejoins
+        ({"mode": FlightMode.HOLD}, Phase.CONNECTING, [Op.RESUME]),
+        ({"mode": FlightMode.MANUAL, "rc_link": False}, Phase.CONNECTING, [Op.RESUME]),
+        ({"mode": FlightMode.MANUAL, "rc_link": True}, Phase.PILOT, []),
+        ({"mode": FlightMode.RTL}, Phase.RETURNING, []),
+        ({"mode": FlightMode.LAND}, Phase.LANDING, []),
+    ],
+)
+def test_a_connected_vehicle_is_taken_up_where_it_is(vehicle, phase, then):
+    d = Drive()
+    d.vehicle = vehicle
+    assert started(d.sense()) == [Op.CONNECT]
+    assert d.sense() == []  # one connect at a time
+    out = d.end(Op.CONNECT)
+    assert any(isinstance(a, core.Present) and a.alive for a in out)
+    assert d.state.phase is phase and started(out) == then
+    if then:
+        d.end(Op.RESUME)
+        assert d.state.phase is Phase.JOINING
+
+
+def test_a_resume_that_fails_while_connecting_connects_again():
+    d = Drive()
+    d.vehicle = {"mode": FlightMode.GUIDED}
+    d.sense()
+    d.end(Op.CONNECT)
+    d.end(Op.RESUME, ok=False, reason="GUIDED refused")
+    assert d.state.phase is Phase.CONNECTING
+    assert started(d.sense()) == [Op.CONNECT]
+
+
+# --- taking off ------------------------------------------------------------------------------
+def test_a_takeoff_command_arms_climbs_and_joins():
+    d = Drive().connected()
+    out = d.command(Action.TAKEOFF)
+    assert started(out) == [Op.TAKEOFF] and d.state.phase is Phase.TAKING_OFF
+    assert not answers(out)  # answered when the operation ends
+    d.vehicle = {}
+    out = d.end(Op.TAKEOFF)
+    assert d.state.phase is Phase.JOINING and d.state.took_off
+    assert any(isinstance(a, core.Rejoined) for a in out)
+    d.wait(0.2)
+    d.sense(root_known=False)
+    assert d.state.phase is Phase.JOINING  # waits for its root's beacon
+    d.sense(root_known=True)
+    assert d.state.phase is Phase.MONITORING
+
+
+def test_a_refused_arm_leaves_it_on_the_ground_disarmed_and_auto_takeoff_retries():
+    d = Drive(auto_takeoff=True).connected()
+    assert started(d.tick(0.2)) == [Op.TAKEOFF]
+    out = d.end(Op.TAKEOFF, ok=False, reason="arming refused for 60 s: Need Position Estimate")
+    assert d.state.phase is Phase.ON_GROUND and not d.state.took_off
+    assert core.BestEffort("disarm") in out and "operation failed" in logged(out)
+    assert started(d.tick(SETTINGS.reconnect_s - 0.4)) == []  # paced by reconnect_s
+    assert started(d.tick(0.6)) == [Op.TAKEOFF]
+    d.vehicle = {}
+    d.end(Op.TAKEOFF)
+    assert d.state.took_off
+
+
+def test_auto_takeoff_acts_once_a_landed_drone_stays_landed():
+    d = Drive(auto_takeoff=True).connected()
+    d.tick(0.2)
+    d.vehicle = {}
+    d.end(Op.TAKEOFF)
+    d.vehicle = ON_GROUND
+    d.tick(0.4)
+    assert d.state.phase is Phase.ON_GROUND
+    assert started(d.tick(5.0)) == []
+
+
+def test_auto_takeoff_never_with_a_duplicate_id():
+    d = Drive(auto_takeoff=True).connected()
+    out = d.tick(0.2, duplicate=True)
+    assert started(out) == [] and "operation failed" in logged(out)
+    assert d.state.phase is Phase.ON_GROUND
+
+
+def test_airborne_but_not_in_velocity_control_hovers_and_retries_the_entry():
+    d = Drive().connected()
+    d.command(Action.TAKEOFF)
+    d.vehicle = {"mode": FlightMode.HOLD}
+    out = d.end(Op.TAKEOFF, ok=False, reason="OFFBOARD refused")
+    assert d.state.phase is Phase.HOLDING and d.state.hold is Hold.TAKEOFF_FAILED
+    assert core.BestEffort("hold") in out and d.state.took_off
+    assert started(d.tick(SETTINGS.reconnect_s + 0.2)) == [Op.RESUME]
+    d.vehicle = {}
+    d.end(Op.RESUME)
+    assert d.state.phase is Phase.JOINING and d.state.hold is None
+
+
+def test_a_pilot_taking_over_mid_takeoff_is_left_alone():
+    d = Drive().connected()
+    d.command(Action.TAKEOFF)
+    d.vehicle = {"mode": FlightMode.MANUAL, "rc_link": True}
+    assert d.tick(2.0) == []  # the operation runs: nothing decided meanwhile
+    d.end(Op.TAKEOFF, ok=False, reason="GUIDED refused")  # its entry fails: the pilot's mode
+    assert d.state.phase is Phase.HOLDING
+    d.tick(1.2)
+    assert d.state.phase is Phase.PILOT
+    assert started(d.tick(10.0)) == []  # never fights the pilot
+
+
+def test_a_land_command_replaces_a_takeoff():
+    d = Drive().connected()
+    d.command(Action.TAKEOFF)
+    takeoff = d.state.running
+    assert started(d.command(Action.LAND)) == [Op.LAND]
+    d.vehicle = {"mode": FlightMode.TAKEOFF, "alt": 3.0}
+    out = d.end(Op.TAKEOFF, ok=False, cancelled=True, seq=takeoff.seq)
+    assert not any(isinstance(a, core.BestEffort) for a in out)  # the land command decides
+    assert d.state.phase is Phase.HOLDING and d.state.op is Op.LAND
+    d.vehicle = {"mode": FlightMode.LAND}
+    d.end(Op.LAND)
+    assert d.state.phase is Phase.LANDING
+
+
+# --- velocity control and its holds ---------------------------------------------------------
+def test_hold_and_resume_commands():
+    d = Drive().flying()
+    assert started(d.command(Action.HOLD)) == [Op.HOLD]
+    assert d.state.stopping  # no VF setpoints while the mode changes
+    d.vehicle = {"mode": FlightMode.HOLD}
+    d.end(Op.HOLD)
+    assert d.state.phase is Phase.HOLDING and d.state.hold is Hold.COMMAND
+    assert not d.state.stopping
+    assert answers(d.command(Action.HOLD)) == [(True, "already holding")]
+    assert started(d.tick(30.0)) == []  # a commanded hold is not retried
+    d.command(Action.RESUME)
+    d.vehicle = {}
+    d.end(Op.RESUME)
+    assert d.state.phase is Phase.JOINING
+
+
+def test_isolated_it_holds_then_resumes_when_heard_again():
+    d = Drive().flying()
+    assert started(d.tick(SETTINGS.isolation_timeout_s - 0.4, network=False)) == []
+    out = d.tick(0.6, network=False)
+    assert started(out) == [Op.HOLD] and "isolated: holding" in logged(out)
+    d.vehicle = {"mode": FlightMode.HOLD}
+    d.end(Op.HOLD)
+    assert d.state.hold is Hold.ISOLATED and d.state.held_isolated_at == d.now
+    assert started(d.tick(0.2, network=True)) == [Op.RESUME]
+
+
+def test_still_isolated_it_returns_to_launch():
+    d = Drive().flying()
+    d.tick(SETTINGS.isolation_timeout_s + 0.2, network=False)
+    d.vehicle = {"mode": FlightMode.HOLD}
+    d.end(Op.HOLD)
+    out = d.tick(SETTINGS.rtl_timeout_s + 0.2, network=False)
+    assert started(out) == [Op.RTL] and "still isolated: returning to launch" in logged(out)
+    d.vehicle = {"mode": FlightMode.RTL}
+    d.end(Op.RTL)
+    assert d.state.phase is Phase.RETURNING
+
+
+def test_a_one_drone_fleet_is_never_isolated():
+    d = Drive(fleet_size=1).flying()
+    assert started(d.tick(SETTINGS.isolation_timeout_s + 2.0, network=False)) == []
+
+
+def test_low_battery_announces_then_returns_and_lands_after_three_refused_rtls():
+    d = Drive().flying()
+    d.vehicle = {"battery": 0.1}
+    out = d.tick(0.2)
+    assert d.state.leaving and "battery low: leaving the network" in logged(out)
+    assert started(d.tick(SETTINGS.leave_announce_s - 0.4)) == []
+    for attempt in range(3):
+        ops = started(d.tick(SETTINGS.reconnect_s + 0.2))
+        assert ops == [Op.RTL], attempt
+        d.end(Op.RTL, ok=False, reason="RTL refused: no home")
+    assert started(d.tick(SETTINGS.reconnect_s + 0.2)) == [Op.LAND]
+
+
+def test_a_leaving_drone_refuses_resume():
+    d = Drive().flying()
+    d.vehicle = {"battery": 0.1}
+    d.tick(0.2)
+    d.command(Action.HOLD)
+    d.vehicle = {"mode": FlightMode.HOLD, "battery": 0.1}
+    d.end(Op.HOLD)
+    assert answers(d.command(Action.RESUME)) == [(False, "leaving the network (low battery)")]
+
+
+@pytest.mark.parametrize(
+    ("vehicle", "phase", "resumes"),
+    [
+        ({"mode": FlightMode.HOLD, "failsafe": True}, Phase.HOLDING, True),  # PX4 Hold
+        ({"mode": FlightMode.MANUAL, "rc_link": False}, Phase.HOLDING, True),  # no RC
+        ({"mode": FlightMode.MANUAL, "rc_link": True}, Phase.PILOT, False),  # a pilot
+        ({"mode": FlightMode.HOLD}, Phase.PILOT, False),  # a pilot's hold
+    ],
+)
+def test_a_mode_it_did_not_choose_is_the_autopilots_failsafe_or_a_pilot(vehicle, phase, resumes):
+    d = Drive().flying()
+    d.vehicle = vehicle
+    assert d.tick(0.8) == []  # within a second of its own last change: not judged yet
+    out = d.tick(0.6)
+    assert d.state.phase is phase
+    assert (started(out) == [Op.RESUME]) is resumes
+    if resumes:
+        assert d.state.hold is Hold.AUTOPILOT_FAILSAFE
+
+
+def test_landed_and_disarmed_after_a_flight_is_on_the_ground_not_a_pilot():
+    d = Drive().reach(Phase.LANDING)
+    d.vehicle = {**ON_GROUND, "mode": FlightMode.GUIDED}  # PX4 goes back to OFFBOARD
+    d.tick(1.4)
+    assert d.state.phase is Phase.ON_GROUND
+
+
+def test_root_lost_elects_unless_alone():
+    d = Drive().flying()
+    assert any(isinstance(a, core.Elect) for a in d.tick(0.2, root_lost=True))
+    assert not any(isinstance(a, core.Elect) for a in d.tick(0.2, root_lost=True, others=False))
+
+
+# --- the vehicle link ----------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("vehicle", "phase", "resumes"),
+    [
+        ({"mode": FlightMode.GUIDED}, Phase.HOLDING, True),
+        ({"mode": FlightMode.HOLD}, Phase.HOLDING, True),
+        ({"mode": FlightMode.RTL}, Phase.RETURNING, False),
+        ({"mode": FlightMode.LAND}, Phase.LANDING, False),
+        ({"mode": FlightMode.MANUAL, "rc_link": True}, Phase.PILOT, False),
+        (ON_GROUND, Phase.ON_GROUND, False),
+    ],
+)
+def test_a_silent_vehicle_heard_again_is_taken_up_as_its_mode_says(vehicle, phase, resumes):
+    d = Drive().flying()
+    d.command(Action.HOLD)  # an operation under way is cancelled
+    d.wait(0.2)
+    out = d.sense(healthy=False)
+    assert d.state.phase is Phase.LINK_LOST and d.state.running is None
+    assert core.Cancel() in out and core.Present(False) in out
+    d.vehicle = vehicle
+    assert d.tick(1.0) == []  # heard for a second first
+    out = d.tick(0.4)
+    assert core.Present(True) in out and d.state.phase is phase
+    assert (started(out) == [Op.RESUME]) is resumes
+    if resumes:
+        assert d.state.hold is Hold.LINK_RESTORED
+
+
+def test_silent_for_link_release_s_the_link_is_released_and_connected_afresh():
+    d = Drive().flying()
+    d.wait(0.2)
+    d.sense(healthy=False)
+    assert started(d.tick(SETTINGS.link_release_s - 0.4, healthy=False)) == []
+    out = d.tick(0.6, healthy=False)
+    assert started(out) == [Op.RELEASE]
+    assert started(d.tick(1.0, healthy=False)) == []  # once
+    d.end(Op.RELEASE)
+    assert d.state.phase is Phase.CONNECTING
+    assert started(d.sense(healthy=False)) == [Op.CONNECT]
+
+
+def test_a_lost_link_during_takeoff_is_not_undone_by_the_cancelled_takeoff():
+    d = Drive().connected()
+    d.command(Action.TAKEOFF)
+    takeoff = d.state.running
+    d.wait(0.2)
+    d.sense(healthy=False)
+    d.vehicle = {"mode": FlightMode.TAKEOFF, "alt": 4.0}
+    d.end(Op.TAKEOFF, ok=False, cancelled=True, seq=takeoff.seq)
+    assert d.state.phase is Phase.LINK_LOST and d.state.took_off
+
+
+# --- commands in every phase ---------------------------------------------------------------
+EXPECTED = {  # phase -> action -> the answer, or None: an operation starts
+    Phase.CONNECTING: dict.fromkeys(
+        [Action.TAKEOFF, Action.HOLD, Action.RESUME, Action.LAND, Action.RTL],
+        (False, "vehicle not available (connecting)"),
+    ),
+    Phase.LINK_LOST: dict.fromkeys(
+        [Action.TAKEOFF, Action.HOLD, Action.RESUME, Action.LAND, Action.RTL],
+        (False, "vehicle not available (link_lost)"),
+    ),
+    Phase.ON_GROUND: {
+        Action.TAKEOFF: None, Action.LAND: (True, "already on the ground"),
+        Action.HOLD: (False, "on the ground: send takeoff first"),
+        Action.RESUME: (False, "on the ground: send takeoff first"),
+        Action.RTL: (False, "on the ground: send takeoff first"),
+    },
+    Phase.MONITORING: {
+        Action.TAKEOFF: (True, "already airborne (monitoring)"), Action.HOLD: None,
+        Action.RESUME: (True, "already monitoring"), Action.LAND: None, Action.RTL: None,
+    },
+    Phase.JOINING: {
+        Action.TAKEOFF: (True, "already airborne (joining)"), Action.HOLD: None,
+        Action.RESUME: (True, "already joining"), Action.LAND: None, Action.RTL: None,
+    },
+    Phase.HOLDING: {
+        Action.TAKEOFF: (True, "already airborne (holding)"),
+        Action.HOLD: (True, "already holding"), Action.RESUME: None, Action.LAND: None,
+        Action.RTL: None,
+    },
+    Phase.LANDING: {
+        Action.TAKEOFF: (True, "already airborne (landing)"), Action.HOLD: None,
+        Action.RESUME: None, Action.LAND: (True, "already landing"), Action.RTL: None,
+    },
+    Phase.RETURNING: {
+        Action.TAKEOFF: (True, "already airborne (returning)"), Action.HOLD: None,
+        Action.RESUME: None, Action.LAND: None, Action.RTL: (True, "already returning"),
+    },
+    Phase.PILOT: {
+        Action.TAKEOFF: (True, "already airborne (pilot)"), Action.HOLD: None,
+        Action.RESUME: None, Action.LAND: None, Action.RTL: None,
+    },
+    Phase.TAKING_OFF: {
+        Action.TAKEOFF: None, Action.HOLD: None, Action.RESUME: None, Action.LAND: None,
+        Action.RTL: None,
+    },
+}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("phase", "action"), [(p, a) for p, by in EXPECTED.items() for a in by], ids=str
+)
+def test_every_flight_command_in_every_phase(phase, action):
+    d = Drive().reach(phase)
+    assert d.state.phase is phase
+    running = d.state.running
+    out = d.command(action)
+    want = EXPECTED[phase][action]
+    if want is not None:
+        assert answers(out) == [want] and started(out) == []
+        return
+    op = core.FLIGHT[action]
+    assert answers(out) == [] and started(out) == [op]
+    joined = running is not None and running.op is op  # the same operation: waited on
+    assert (d.state.running == running) is joined
+    # the operation succeeds: the phase it is for, through the transition table
+    modes = {Op.HOLD: FlightMode.HOLD, Op.LAND: FlightMode.LAND, Op.RTL: FlightMode.RTL}
+    d.vehicle = {"mode": modes[op]} if op in modes else {}
+    d.end(op)
+    assert d.state.phase is {Op.TAKEOFF: Phase.JOINING, Op.HOLD: Phase.HOLDING,
+                             Op.RESUME: Phase.JOINING, Op.LAND: Phase.LANDING,
+                             Op.RTL: Phase.RETURNING}[op]  # fmt: skip
+
+
+def test_takeoff_is_refused_with_a_duplicate_id():
+    d = Drive().connected()
+    out = d.command(Action.TAKEOFF, duplicate_id=True)
+    assert answers(out) == [(False, f"another node announces id {ME}: not taking off")]
+
+
+@pytest.mark.parametrize(
+    ("kw", "answer"),
+    [
+        ({"point": None, "is_root": True}, (False, "no point given")),
+        ({"point": (1.0, 2.0)}, (False, "not the root of channel 0")),
+        ({"point": (1.0, 2.0), "is_root": True, "inside_fence": False},
+         (False, "target (1.0, 2.0) is outside the geofence")),
+        ({"point": (100.0, 200.0), "is_root": True}, (True, "relocating channel 0")),
+    ],
+)  # fmt: skip
+def test_relocate(kw, answer):
+    d = Drive().flying()
+    out = d.command(Action.RELOCATE, **kw)
+    assert answers(out) == [answer]
+    assert any(isinstance(a, core.Relocate) for a in out) is answer[0]
+
+
+@pytest.mark.parametrize(("channel", "role"), [(ME, "root"), (7, "monitor")])
+def test_set_channel_and_merge(channel, role):
+    for action in (Action.SET_CHANNEL, Action.MERGE_INTO):
+        out = Drive().flying().command(action, target_channel=channel)
+        assert answers(out) == [(True, f"channel {channel} as {role}")]
+        assert core.TakeChannel(channel) in out
+    assert answers(Drive().command(Action.SET_CHANNEL)) == [(False, "no channel given")]
+
+
+# --- the table -----------------------------------------------------------------------------
+@pytest.mark.parametrize("phase", sorted(set(Phase) - {Phase.LINK_LOST, Phase.CONNECTING}))
+def test_every_phase_loses_the_link(phase):
+    """(Connecting, the connect operation itself waits for the vehicle.)"""
+    d = Drive().reach(phase)
+    d.wait(0.2)
+    d.sense(healthy=False)
+    assert d.state.phase is Phase.LINK_LOST
+
+
+@pytest.mark.parametrize("phase", sorted(AIRBORNE - {Phase.PILOT}))
+def test_every_airborne_phase_lands(phase):
+    d = Drive().reach(phase)
+    d.vehicle = ON_GROUND
+    d.tick(1.4)
+    assert d.state.phase is Phase.ON_GROUND
+
+
+def test_a_pilot_landing_ends_on_the_ground():
+    d = Drive().reach(Phase.PILOT)
+    d.vehicle = {**ON_GROUND, "mode": FlightMode.MANUAL}
+    d.tick(0.4)
+    assert d.state.phase is Phase.ON_GROUND
+
+
+@pytest.mark.parametrize("phase", [Phase.JOINING, Phase.HOLDING, Phase.RETURNING, Phase.LANDING])
+def test_someone_elses_mode_is_a_pilot_in_every_phase(phase):
+    d = Drive().reach(phase)
+    d.vehicle = {"mode": FlightMode.MANUAL, "rc_link": True}
+    d.tick(1.4)
+    assert d.state.phase is Phase.PILOT
+
+
+def test_the_transition_table_is_what_decide_does():
+    """Run after the scenarios above (same module): every transition of the table was
+    made by one of them, and none outside it (Drive.feed checks each)."""
+    missing = set(core.TRANSITIONS) - SEEN
+    assert not missing, sorted(f"{a.value} -> {b.value}" for a, b in missing)
+
+
+
+def test_docs_agent_md_shows_the_transition_table():
+    text = Path("docs/agent.md").read_text()
+    shown = text.split("<!-- transitions: begin -->\n")[1].split("\n<!-- transitions: end -->")[0]
+    assert shown == core.transition_table(), "run: python -m swarmctl.agent.decide"
