@@ -47,7 +47,8 @@ class Op(enum.StrEnum):
     """The flight operations, one at a time (the shell runs each as a task)."""
 
     CONNECT = "connect"
-    TAKEOFF = "takeoff"
+    TAKEOFF = "takeoff"  # arm (retried while refused) and climb; then RESUME enters GUIDED
+    DISARM = "disarm"  # after a take-off that failed on the ground: never left armed
     HOLD = "hold"
     RESUME = "resume"
     LAND = "land"
@@ -72,6 +73,7 @@ TRANSITIONS: dict[tuple[Phase, Phase], str] = {
     (Phase.TAKING_OFF, Phase.ON_GROUND): "arm refused or take-off failed on the ground",
     (Phase.TAKING_OFF, Phase.HOLDING): "airborne, but GUIDED/OFFBOARD refused (hover, retry)"
     " or a hold command",
+    (Phase.TAKING_OFF, Phase.PILOT): "a pilot took the vehicle during the take-off",
     (Phase.JOINING, Phase.MONITORING): "its root's beacon heard (a root: at once)",
     (Phase.JOINING, Phase.HOLDING): "hold command, isolated, autopilot failsafe",
     (Phase.MONITORING, Phase.HOLDING): "hold command, isolated, autopilot failsafe",
@@ -84,13 +86,13 @@ TRANSITIONS: dict[tuple[Phase, Phase], str] = {
     (Phase.HOLDING, Phase.LANDING): "land command, low battery after 3 refused RTLs",
     (Phase.PILOT, Phase.LANDING): "land command",
     (Phase.RETURNING, Phase.LANDING): "land command",
-    (Phase.TAKING_OFF, Phase.LANDING): "land command",
+    (Phase.TAKING_OFF, Phase.LANDING): "land command, the autopilot lands during the take-off",
     (Phase.JOINING, Phase.RETURNING): "rtl command, low battery",
     (Phase.MONITORING, Phase.RETURNING): "rtl command, low battery",
     (Phase.HOLDING, Phase.RETURNING): "rtl command, low battery, isolated for rtl_timeout_s",
     (Phase.PILOT, Phase.RETURNING): "rtl command",
     (Phase.LANDING, Phase.RETURNING): "rtl command",
-    (Phase.TAKING_OFF, Phase.RETURNING): "rtl command",
+    (Phase.TAKING_OFF, Phase.RETURNING): "rtl command, the autopilot's RTL during the take-off",
     (Phase.PILOT, Phase.HOLDING): "hold command",
     (Phase.RETURNING, Phase.HOLDING): "hold command",
     (Phase.LANDING, Phase.HOLDING): "hold command",
@@ -118,7 +120,7 @@ class Rules:
 
     node_id: int
     settings: AgentSettings
-    fleet_size: int | None  # None: no fleet section (a single drone is never isolated)
+    fleet_size: int | None  # drones in the fleet (1: never isolated); None: not configured
 
 
 @dataclass(frozen=True)
@@ -226,13 +228,6 @@ class Cancel:
 
 
 @dataclass(frozen=True)
-class BestEffort:
-    """A vehicle command whose failure changes nothing (clean-up after a failed take-off)."""
-
-    command: str  # "hold" or "disarm"
-
-
-@dataclass(frozen=True)
 class Present:
     """Announce (True) or withdraw (False) this drone's liveliness in the network."""
 
@@ -275,12 +270,11 @@ class Log:
     once_per: str | None = None  # at most one such line per LOG_EVERY_S
 
 
-Do = (Start | Cancel | BestEffort | Present | Elect | Rejoined | Relocate | TakeChannel | Answer
+Do = (Start | Cancel | Present | Elect | Rejoined | Relocate | TakeChannel | Answer
       | Log)  # fmt: skip
 
 
-class IllegalTransition(AssertionError):
-    """A phase change missing from TRANSITIONS: a bug in decide, never the vehicle's doing."""
+ILLEGAL = "bug: a phase change missing from TRANSITIONS"
 
 
 # --- the transition function -------------------------------------------------------------
@@ -298,8 +292,10 @@ def decide(state: AgentState, event: Input, rules: Rules) -> tuple[AgentState, l
 def _goto(state: AgentState, phase: Phase, mono: float, out: list[Do]) -> AgentState:
     if phase is state.phase:
         return state
-    if (state.phase, phase) not in TRANSITIONS:
-        raise IllegalTransition(f"{state.phase.value} -> {phase.value}")
+    if (state.phase, phase) not in TRANSITIONS:  # a bug: said loudly, the phase kept
+        out.append(Log(ILLEGAL, {"old": state.phase.value, "new": phase.value},
+                       level=logging.ERROR))  # fmt: skip
+        return state
     out.append(Log("phase", {"old": state.phase.value, "new": phase.value}))
     hold = state.hold if phase is Phase.HOLDING else None
     return replace(state, phase=phase, phase_at=mono, hold=hold)
@@ -479,7 +475,9 @@ def _op_done(state: AgentState, d: OpDone, rules: Rules, out: list[Do]) -> Agent
     if d.ok:
         # a replaced operation that finished anyway changes nothing: its successor decides
         return state if running is None else _succeeded(state, d, running, out)
-    if d.op is Op.TAKEOFF:
+    if d.op is Op.TAKEOFF and d.latest is not None and is_airborne(d.latest):
+        state = replace(state, took_off=True)  # it left the ground, whatever comes next
+    if d.op in (Op.TAKEOFF, Op.RESUME) and state.phase is Phase.TAKING_OFF:
         state = _takeoff_failed(state, d, out)
     elif d.op is Op.RELEASE:
         state = _goto(state, Phase.CONNECTING, d.mono, out)
@@ -509,13 +507,23 @@ def _succeeded(state: AgentState, d: OpDone, running: Running, out: list[Do]) ->
             out.append(Log("vehicle already airborne: rejoining"))
             return _start(state, Op.RESUME, d.mono, out)
         return _goto(state, phase, d.mono, out)
-    if d.op in (Op.TAKEOFF, Op.RESUME):
-        out.append(Rejoined(d.now))
-        state = replace(state, took_off=state.took_off or d.op is Op.TAKEOFF,
-                        held_isolated_at=None, heard_at=d.now)  # fmt: skip
-        return _goto(state, Phase.JOINING, d.mono, out)
+    if d.op is Op.TAKEOFF:  # up: enter velocity control, unless a pilot took it meanwhile
+        state = replace(state, took_off=True)
+        taken = _taken_during_takeoff(d.latest)
+        if taken is not None:
+            out.append(Log("control lost during the take-off: hands off until resume",
+                           {"mode": d.latest.mode.value if d.latest else "?"}))  # fmt: skip
+            return _goto(state, taken, d.mono, out)
+        return _start(state, Op.RESUME, d.mono, out)
     if d.op is Op.RELEASE:
         return _goto(state, Phase.CONNECTING, d.mono, out)
+    if d.op is Op.DISARM or state.phase is Phase.ON_GROUND:
+        # on the ground (a take-off it replaced never left it): the vehicle stays there
+        return state
+    if d.op is Op.RESUME:
+        out.append(Rejoined(d.now))
+        state = replace(state, held_isolated_at=None, heard_at=d.now)
+        return _goto(state, Phase.JOINING, d.mono, out)
     if d.op is Op.HOLD:
         state = replace(state, hold=running.hold)
         isolated = running.hold is Hold.ISOLATED
@@ -526,20 +534,35 @@ def _succeeded(state: AgentState, d: OpDone, running: Running, out: list[Do]) ->
 
 
 def _takeoff_failed(state: AgentState, d: OpDone, out: list[Do]) -> AgentState:
-    """Up but not (yet) in velocity control: hover, and the supervisor enters it again;
-    still on the ground: disarm (never left armed on the ground), and auto_takeoff tries
-    again after ``reconnect_s``. A cancelled take-off (a newer command) sends nothing."""
+    """The take-off (its climb or its entry into velocity control) failed. Up: hover (a
+    HOLD operation, held for ``Hold.TAKEOFF_FAILED``), and the supervisor enters velocity
+    control again; a pilot's mode is left alone. Still on the ground: disarm (never left
+    armed), and auto_takeoff tries again after ``reconnect_s``. A cancelled take-off (a
+    newer command replaced it) starts nothing: that command decides."""
     airborne = d.latest is not None and is_airborne(d.latest)
     state = replace(state, took_off=state.took_off or airborne)
-    if state.phase is not Phase.TAKING_OFF:  # the link was lost meanwhile: it decides
-        return state
+    taken = _taken_during_takeoff(d.latest)
+    if taken is not None:
+        return _goto(state, taken, d.mono, out)
     if airborne:
         state = _goto(replace(state, hold=Hold.TAKEOFF_FAILED), Phase.HOLDING, d.mono, out)
     else:
         state = _goto(state, Phase.ON_GROUND, d.mono, out)
-    if not d.cancelled:
-        out.append(BestEffort("hold" if airborne else "disarm"))
-    return state
+    if d.cancelled:
+        return state
+    if airborne:
+        return _start(state, Op.HOLD, d.mono, out, hold=Hold.TAKEOFF_FAILED)
+    return _start(state, Op.DISARM, d.mono, out)
+
+
+def _taken_during_takeoff(tel: Telemetry | None) -> Phase | None:
+    """The phase a vehicle taken out of the take-off's modes is in (a pilot's mode, an
+    RTL or landing the autopilot chose), or None: still the agent's to fly."""
+    if tel is None or not is_airborne(tel) or tel.mode in ENTRY_MODES:
+        return None
+    if tel.mode is FlightMode.UNKNOWN:
+        return None
+    return vehicle_phase(tel)
 
 
 # --- commands ----------------------------------------------------------------------------
@@ -575,10 +598,10 @@ def _command(state: AgentState, c: CommandIn, rules: Rules, out: list[Do]) -> Ag
 def already(state: AgentState, action: Ask, duplicate_id: bool, me: int) -> tuple[bool, str] | None:
     """The answer when the action needs no operation (done already, or impossible now)."""
     phase, airborne = state.phase, state.phase in AIRBORNE
-    if state.op is FLIGHT[action]:
-        return None  # the same operation again: wait on it
     if phase in (Phase.CONNECTING, Phase.LINK_LOST):
         return False, f"vehicle not available ({phase.value})"
+    if state.op is FLIGHT[action]:
+        return None  # the same operation again: wait on it
     if action is Ask.TAKEOFF:
         if airborne or phase is Phase.TAKING_OFF:
             return True, f"already airborne ({phase.value})"

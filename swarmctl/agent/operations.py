@@ -10,19 +10,34 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import Awaitable, Callable
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from swarmctl.agent.decide import Op
+from swarmctl.agent.settings import AgentSettings
+from swarmctl.config import Config
+from swarmctl.vehicle.link import VehicleLink
 from swarmctl.vehicle.types import CommandDenied, FlightMode, NotReady, Telemetry, VehicleError
 
-if TYPE_CHECKING:
-    from swarmctl.agent.runtime import Agent
-
-BEST_EFFORT_S = 5.0  # deadline of the clean-up commands after a failed takeoff
+BEST_EFFORT_S = 5.0  # deadline of closing a link that may not answer
 
 
 class Refused(Exception):
     """An operation this agent will not do now (the reason goes to the Ack)."""
+
+
+class Agent(Protocol):
+    """What the scripts use of the agent's shell (runtime.Agent): its link, settings,
+    clock and log; nothing of its state."""
+
+    node_id: int
+    link: VehicleLink
+    settings: AgentSettings
+    config: Config
+
+    def mono(self) -> float: ...
+    def reopen_link(self) -> None: ...
+    def event(self, what: str, once_per: str | None = None, **fields: object) -> None: ...
+    def warn(self, what: str, **fields: object) -> None: ...
 
 
 async def connect(agent: Agent) -> Telemetry | None:
@@ -97,10 +112,10 @@ async def arm_with_retries(agent: Agent) -> None:
 
 
 async def takeoff(agent: Agent) -> None:
-    """Arm (retried while refused), climb to the drone's layer, enter velocity control."""
+    """Arm (retried while refused) and climb to the drone's layer (``decide`` then starts
+    the entry into velocity control)."""
     await arm_with_retries(agent)
     await agent.link.takeoff(agent.settings.layer_altitude(agent.node_id))
-    await agent.link.set_guided()
 
 
 async def release(agent: Agent) -> None:
@@ -116,15 +131,10 @@ def scripts(agent: Agent) -> dict[Op, Callable[[], Awaitable[object]]]:
     return {
         Op.CONNECT: lambda: connect(agent),
         Op.TAKEOFF: lambda: takeoff(agent),
+        Op.DISARM: link.disarm,
         Op.RESUME: link.set_guided,
         Op.HOLD: link.hold,
         Op.LAND: link.land,
         Op.RTL: link.rtl,
         Op.RELEASE: lambda: release(agent),
     }
-
-
-async def best_effort(agent: Agent, command: str) -> None:
-    """A clean-up command whose failure changes nothing (a failed take-off's hold/disarm)."""
-    with contextlib.suppress(Exception):
-        await asyncio.wait_for(getattr(agent.link, command)(), BEST_EFFORT_S)

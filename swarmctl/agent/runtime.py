@@ -77,7 +77,6 @@ class Agent:
         self.op: asyncio.Task[tuple[bool, str]] | None = None  # the running operation
         self._op_seq = 0  # its Running.seq
         self._heard: list[NodeState] = []  # what the last supervisor tick heard
-        self._background: set[asyncio.Task[None]] = set()  # best-effort vehicle commands
         self._vf_velocity: Vec2 = (0.0, 0.0)
         self._vf_at = -math.inf  # monotonic time of the last force update
         # the period's orbit: (shared-clock time of the update, centre then, its velocity);
@@ -329,10 +328,6 @@ class Agent:
             case core.Cancel():
                 if self.op is not None:
                     self.op.cancel()
-            case core.BestEffort(command=command):
-                task = asyncio.get_running_loop().create_task(ops.best_effort(self, command))
-                self._background.add(task)  # kept until done (the loop holds tasks weakly)
-                task.add_done_callback(self._background.discard)
             case core.Present(alive=alive):
                 self.gossip.set_present(alive)
             case core.Elect():

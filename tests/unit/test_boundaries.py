@@ -39,3 +39,10 @@ def test_the_core_does_no_io():
     io = ("zenoh", "pymavlink", "mavsdk", "asyncio", "sitl_mock", "swarmctl.gossip",
           "swarmctl.vehicle", "swarmctl.agent", "swarmctl.config")  # fmt: skip
     assert not pulled(loaded_by("swarmctl.core.step, swarmctl.core.network"), io)
+
+
+def test_the_agents_decisions_do_no_io_and_its_operations_do_not_import_its_shell():
+    decide = loaded_by("swarmctl.agent.decide")
+    assert not pulled(decide, ("asyncio", "zenoh", "pymavlink", "mavsdk", "swarmctl.gossip.node",
+                               "swarmctl.vehicle.link", "swarmctl.agent.runtime"))  # fmt: skip
+    assert not pulled(loaded_by("swarmctl.agent.operations"), ("swarmctl.agent.runtime",))

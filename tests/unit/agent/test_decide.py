@@ -67,12 +67,11 @@ class Drive:
         self.state = core.initial(self.now, self.mono)
 
     def feed(self, event: core.Input) -> list[core.Do]:
-        before = self.state.phase
         self.state, out = core.decide(self.state, event, self.rules)
+        assert core.ILLEGAL not in logged(out), out
         for a in out:
             if isinstance(a, core.Log) and a.what == "phase":
                 SEEN.add((Phase(a.fields["old"]), Phase(a.fields["new"])))
-        assert self.state.phase is before or (before, self.state.phase) in core.TRANSITIONS
         self.actions += out
         return out
 
@@ -127,7 +126,8 @@ class Drive:
         self.connected()
         assert started(self.command(Action.TAKEOFF)) == [Op.TAKEOFF]
         self.vehicle = {}
-        self.end(Op.TAKEOFF)
+        assert started(self.end(Op.TAKEOFF)) == [Op.RESUME]  # climbed: enter velocity control
+        self.end(Op.RESUME)
         assert self.state.phase is Phase.JOINING
         if monitoring:
             self.wait(0.2)
@@ -223,7 +223,10 @@ def test_a_takeoff_command_arms_climbs_and_joins():
     assert not answers(out)  # answered when the operation ends
     d.vehicle = {}
     out = d.end(Op.TAKEOFF)
-    assert d.state.phase is Phase.JOINING and d.state.took_off
+    assert started(out) == [Op.RESUME] and d.state.took_off  # climbed
+    assert d.state.phase is Phase.TAKING_OFF
+    out = d.end(Op.RESUME)
+    assert d.state.phase is Phase.JOINING
     assert any(isinstance(a, core.Rejoined) for a in out)
     d.wait(0.2)
     d.sense(root_known=False)
@@ -237,9 +240,11 @@ def test_a_refused_arm_leaves_it_on_the_ground_disarmed_and_auto_takeoff_retries
     assert started(d.tick(0.2)) == [Op.TAKEOFF]
     out = d.end(Op.TAKEOFF, ok=False, reason="arming refused for 60 s: Need Position Estimate")
     assert d.state.phase is Phase.ON_GROUND and not d.state.took_off
-    assert core.BestEffort("disarm") in out and "operation failed" in logged(out)
-    assert started(d.tick(SETTINGS.reconnect_s - 0.4)) == []  # paced by reconnect_s
-    assert started(d.tick(0.6)) == [Op.TAKEOFF]
+    assert started(out) == [Op.DISARM] and "operation failed" in logged(out)
+    assert started(d.tick(SETTINGS.reconnect_s)) == []  # busy disarming: nothing meanwhile
+    d.end(Op.DISARM)
+    assert d.state.phase is Phase.ON_GROUND
+    assert started(d.tick(0.2)) == [Op.TAKEOFF]  # paced by reconnect_s, after the disarm
     d.vehicle = {}
     d.end(Op.TAKEOFF)
     assert d.state.took_off
@@ -250,6 +255,7 @@ def test_auto_takeoff_acts_once_a_landed_drone_stays_landed():
     d.tick(0.2)
     d.vehicle = {}
     d.end(Op.TAKEOFF)
+    d.end(Op.RESUME)
     d.vehicle = ON_GROUND
     d.tick(0.4)
     assert d.state.phase is Phase.ON_GROUND
@@ -267,24 +273,29 @@ def test_airborne_but_not_in_velocity_control_hovers_and_retries_the_entry():
     d = Drive().connected()
     d.command(Action.TAKEOFF)
     d.vehicle = {"mode": FlightMode.HOLD}
-    out = d.end(Op.TAKEOFF, ok=False, reason="OFFBOARD refused")
+    d.end(Op.TAKEOFF)
+    out = d.end(Op.RESUME, ok=False, reason="OFFBOARD refused")
     assert d.state.phase is Phase.HOLDING and d.state.hold is Hold.TAKEOFF_FAILED
-    assert core.BestEffort("hold") in out and d.state.took_off
+    assert started(out) == [Op.HOLD] and d.state.took_off  # hover, as an operation
+    assert started(d.tick(SETTINGS.reconnect_s + 0.2)) == []  # not while the hold runs
+    d.end(Op.HOLD)
+    assert d.state.hold is Hold.TAKEOFF_FAILED
     assert started(d.tick(SETTINGS.reconnect_s + 0.2)) == [Op.RESUME]
     d.vehicle = {}
     d.end(Op.RESUME)
     assert d.state.phase is Phase.JOINING and d.state.hold is None
 
 
-def test_a_pilot_taking_over_mid_takeoff_is_left_alone():
+@pytest.mark.parametrize("climbed", [True, False])
+def test_a_pilot_taking_over_mid_takeoff_is_left_alone(climbed):
+    """Whether the climb ends or fails, a vehicle a pilot took (a stick mode with a
+    transmitter heard) is not entered into GUIDED/OFFBOARD, held or disarmed."""
     d = Drive().connected()
     d.command(Action.TAKEOFF)
-    d.vehicle = {"mode": FlightMode.MANUAL, "rc_link": True}
+    d.vehicle = {"mode": FlightMode.MANUAL, "rc_link": True, "alt": 6.0}
     assert d.tick(2.0) == []  # the operation runs: nothing decided meanwhile
-    d.end(Op.TAKEOFF, ok=False, reason="GUIDED refused")  # its entry fails: the pilot's mode
-    assert d.state.phase is Phase.HOLDING
-    d.tick(1.2)
-    assert d.state.phase is Phase.PILOT
+    out = d.end(Op.TAKEOFF, ok=climbed, reason="" if climbed else "takeoff: mode changed")
+    assert d.state.phase is Phase.PILOT and started(out) == [] and d.state.took_off
     assert started(d.tick(10.0)) == []  # never fights the pilot
 
 
@@ -295,7 +306,7 @@ def test_a_land_command_replaces_a_takeoff():
     assert started(d.command(Action.LAND)) == [Op.LAND]
     d.vehicle = {"mode": FlightMode.TAKEOFF, "alt": 3.0}
     out = d.end(Op.TAKEOFF, ok=False, cancelled=True, seq=takeoff.seq)
-    assert not any(isinstance(a, core.BestEffort) for a in out)  # the land command decides
+    assert started(out) == []  # no clean-up hold: the land command decides
     assert d.state.phase is Phase.HOLDING and d.state.op is Op.LAND
     d.vehicle = {"mode": FlightMode.LAND}
     d.end(Op.LAND)
@@ -519,13 +530,39 @@ def test_every_flight_command_in_every_phase(phase, action):
     assert answers(out) == [] and started(out) == [op]
     joined = running is not None and running.op is op  # the same operation: waited on
     assert (d.state.running == running) is joined
-    # the operation succeeds: the phase it is for, through the transition table
-    modes = {Op.HOLD: FlightMode.HOLD, Op.LAND: FlightMode.LAND, Op.RTL: FlightMode.RTL}
-    d.vehicle = {"mode": modes[op]} if op in modes else {}
+    want_phase = {Op.TAKEOFF: Phase.JOINING, Op.HOLD: Phase.HOLDING, Op.RESUME: Phase.JOINING,
+                  Op.LAND: Phase.LANDING, Op.RTL: Phase.RETURNING}[op]  # fmt: skip
+    if running is not None and not joined:
+        # a take-off still on the ground, replaced: its cancelled task reports first (as
+        # the shell's does), and the vehicle stays on the ground whatever the command
+        d.end(running.op, ok=False, cancelled=True, seq=running.seq)
+        assert d.state.phase is Phase.ON_GROUND
+        want_phase = Phase.ON_GROUND
+    else:
+        modes = {Op.HOLD: FlightMode.HOLD, Op.LAND: FlightMode.LAND, Op.RTL: FlightMode.RTL}
+        d.vehicle = {"mode": modes[op]} if op in modes else {}
     d.end(op)
-    assert d.state.phase is {Op.TAKEOFF: Phase.JOINING, Op.HOLD: Phase.HOLDING,
-                             Op.RESUME: Phase.JOINING, Op.LAND: Phase.LANDING,
-                             Op.RTL: Phase.RETURNING}[op]  # fmt: skip
+    if op is Op.TAKEOFF:
+        d.end(Op.RESUME)
+    assert d.state.phase is want_phase
+
+
+@pytest.mark.parametrize("action", [Action.HOLD, Action.LAND, Action.RTL, Action.RESUME])
+def test_a_command_that_ends_before_the_takeoff_it_replaced_reports(action):
+    """The other order: the new operation ends first (its phase), and the late report of
+    the cancelled take-off changes nothing."""
+    d = Drive().connected()
+    d.command(Action.TAKEOFF)
+    takeoff = d.state.running
+    op = started(d.command(action))[0]
+    modes = {Op.HOLD: FlightMode.HOLD, Op.LAND: FlightMode.LAND, Op.RTL: FlightMode.RTL}
+    d.vehicle = {"mode": modes.get(op, FlightMode.GUIDED), "alt": 4.0}
+    d.end(op)
+    want = {Op.HOLD: Phase.HOLDING, Op.LAND: Phase.LANDING, Op.RTL: Phase.RETURNING,
+            Op.RESUME: Phase.JOINING}[op]  # fmt: skip
+    assert d.state.phase is want
+    assert d.end(Op.TAKEOFF, ok=False, cancelled=True, seq=takeoff.seq) == []
+    assert d.state.phase is want
 
 
 def test_takeoff_is_refused_with_a_duplicate_id():
