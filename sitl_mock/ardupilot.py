@@ -13,7 +13,6 @@ from sitl_mock.modes import Behaviour, CopterMode, Personality
 from sitl_mock.params import INT8, INT16, INT32, REAL32, ParamDef, ParamEncoding, ParamStore
 from sitl_mock.personality import (
     CAPABILITIES,
-    DEFAULT_RATES_HZ,
     ArmRefusal,
     AutopilotRules,
     ModeRequest,
@@ -41,6 +40,8 @@ class ArduCopterRules(AutopilotRules):
     # real: GPS fix ~11 s after boot, "EKF3 IMU0 is using GPS" ~40 s (../shared/sitl/README)
     ekf_settle_s = 10.0
     checks_modes_disarmed = False  # Copter::set_mode: "allow switching to any mode if disarmed"
+    reports_ekf_status = True
+    nan_setpoint_is_unset = False
     ekf_ready_text = "EKF3 IMU0 is using GPS"
     _ARM_TEXTS: ClassVar[dict[ArmRefusal, str]] = {
         ArmRefusal.MODE: "Arm: Mode not armable",
@@ -48,10 +49,6 @@ class ArduCopterRules(AutopilotRules):
         ArmRefusal.OFFBOARD_SIGNAL: "Arm: Mode not armable",
         ArmRefusal.BATTERY: "Arm: Battery below minimum arming voltage",
     }
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.default_rates_hz = {**DEFAULT_RATES_HZ, mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1.0}
 
     def arm_denied_text(self, reason: ArmRefusal) -> str:
         return self._ARM_TEXTS[reason]

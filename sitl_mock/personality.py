@@ -86,10 +86,14 @@ class AutopilotRules(ABC):
     needs_setpoint_stream: bool  # PX4 OFFBOARD entry needs setpoints already streaming
     ekf_settle_s: float  # from boot until the EKF uses GPS (mock default, shorter than real)
     checks_modes_disarmed: bool  # mode requirements apply on the ground too (PX4, not Copter)
+    reports_ekf_status: bool  # sends EKF_STATUS_REPORT (ArduPilot)
+    nan_setpoint_is_unset: bool  # a NaN setpoint field means "not given" (PX4), not a type-mask bit
     ekf_ready_text: str  # what the autopilot says when its position estimate is usable
 
     def __init__(self) -> None:
         self.default_rates_hz = dict(DEFAULT_RATES_HZ)
+        if self.reports_ekf_status:
+            self.default_rates_hz[mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT] = 1.0
 
     def result(self, outcome: Outcome) -> int:
         """MAV_RESULT for a domain outcome."""

@@ -186,8 +186,7 @@ def _setpoint(ap: Autopilot, m: Message, now: float, sp: Setpoint | None) -> Rep
 def _local_target(ap: Autopilot, sched: TelemetrySchedule, m: Message, now: float) -> Replies:
     if not for_me(ap, m.target_system, m.target_component):
         return []
-    nan_is_unset = ap.rules.personality is Personality.PX4
-    return _setpoint(ap, m, now, decode_local_setpoint(m, ap.kin, nan_is_unset))
+    return _setpoint(ap, m, now, decode_local_setpoint(m, ap.kin, ap.rules.nan_setpoint_is_unset))
 
 
 def _global_target(ap: Autopilot, sched: TelemetrySchedule, m: Message, now: float) -> Replies:

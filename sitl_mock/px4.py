@@ -52,6 +52,8 @@ class Px4Rules(AutopilotRules):
     needs_setpoint_stream = True
     ekf_settle_s = 3.0  # real SIH: ready to arm ~5 s after start
     checks_modes_disarmed = True
+    reports_ekf_status = False
+    nan_setpoint_is_unset = True
     ekf_ready_text = "EKF2: global position valid"
 
     _HOLD = _px4(Px4MainMode.AUTO, Px4SubMode.LOITER)

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl_mock.autopilot import Autopilot
 from sitl_mock.guidance import RtlPhase
 from sitl_mock.kinematics import GRAVITY_M_S2
-from sitl_mock.modes import Behaviour, Personality
+from sitl_mock.modes import Behaviour
 
 Message = mavlink.MAVLink_message
 Builder = Callable[[Autopilot, float], Message | None]
@@ -167,7 +167,7 @@ _EKF_USING_GPS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EK
 
 def ekf_status_report(ap: Autopilot, now: float) -> Message | None:
     """EKF_STATUS_REPORT (ArduPilot only): whether the position estimate is usable."""
-    if ap.rules.personality is not Personality.ARDUCOPTER:
+    if not ap.rules.reports_ekf_status:
         return None
     flags = _EKF_USING_GPS if ap.position_ok else _EKF_SETTLING
     return mavlink.MAVLink_ekf_status_report_message(flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0)

@@ -464,7 +464,7 @@ def _adopt(
     if phase is not None:
         return _goto(state, phase, mono, out)
     state = _goto(replace(state, hold=reason), Phase.HOLDING, mono, out)
-    return _start(replace(state, hold=reason), Op.RESUME, mono, out)
+    return _start(state, Op.RESUME, mono, out)
 
 
 # --- an operation ended ------------------------------------------------------------------
@@ -525,9 +525,8 @@ def _succeeded(state: AgentState, d: OpDone, running: Running, out: list[Do]) ->
         state = replace(state, held_isolated_at=None, heard_at=d.now)
         return _goto(state, Phase.JOINING, d.mono, out)
     if d.op is Op.HOLD:
-        state = replace(state, hold=running.hold)
         isolated = running.hold is Hold.ISOLATED
-        state = replace(state, held_isolated_at=d.now if isolated else None)
+        state = replace(state, hold=running.hold, held_isolated_at=d.now if isolated else None)
         return _goto(state, Phase.HOLDING, d.mono, out)
     phase = Phase.LANDING if d.op is Op.LAND else Phase.RETURNING
     return _goto(replace(state, held_isolated_at=None), phase, d.mono, out)

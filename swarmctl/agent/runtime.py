@@ -346,8 +346,7 @@ class Agent:
                 m.take_channel(channel, self._clock())
             case core.Log(what=what, fields=fields, level=level, once_per=once_per):
                 self.event(what, once_per=once_per, level=level, **fields)
-            case core.Answer():
-                pass  # the command's caller reads it
+            # an Answer is read by handle_command, the caller of apply
 
     def _start(self, running: Running) -> None:
         """Run ``running`` as the one operation task: a different one still running is
@@ -375,8 +374,7 @@ class Agent:
             reason = f"{type(err).__name__}: {err}"
             self.errors += 1
         else:
-            latest = result if isinstance(result, Telemetry) else self.link.latest
-            self._done(running, ok=True, latest=latest)
+            self._done(running, ok=True, latest=result if isinstance(result, Telemetry) else None)
             return True, f"{op.value}: {self.phase.value}"
         self._done(running, ok=False, reason=reason)
         return False, f"{op.value}: {reason}"
@@ -387,11 +385,6 @@ class Agent:
             running.seq, running.op, self._clock(), self._mono(), ok, reason, cancelled,
             latest if latest is not None else self.link.latest,
         ))  # fmt: skip
-
-    @property
-    def op_name(self) -> str:
-        """The operation under way ("" when none)."""
-        return self.state.op.value if self.state.op is not None else ""
 
     async def handle_command(self, cmd: Command) -> Ack:
         m = self.membership
@@ -415,9 +408,6 @@ class Agent:
         return Ack(cmd.id, self.node_id, *op.result())
 
     # --- helpers -----------------------------------------------------------------------
-    def battery_low(self, tel: Telemetry) -> bool:
-        return core.battery_low(tel, self.settings)
-
     def reopen_link(self) -> None:
         if self._reopen is not None:
             self.link = self._reopen()
@@ -428,9 +418,6 @@ class Agent:
             b.x_min + margin <= point[0] <= b.x_max - margin
             and b.y_min + margin <= point[1] <= b.y_max - margin
         )
-
-    def now(self) -> float:
-        return self._clock()
 
     def mono(self) -> float:
         return self._mono()

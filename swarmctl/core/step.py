@@ -19,7 +19,7 @@ from swarmctl.core.params import FieldBox, VFParams
 
 class Rows(NamedTuple):
     """The scheme's inputs, one row per drone: the simulator's whole swarm, or one drone's
-    neighbourhood (``Heard.rows``)."""
+    neighbourhood (built by ``node_step`` from a ``Heard`` table)."""
 
     ids: np.ndarray  # (n,) node ids (ties are broken by id)
     pos: np.ndarray  # (n, 2) drone positions

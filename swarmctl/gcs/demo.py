@@ -248,7 +248,8 @@ def evaluate(
     rec = read_recording(recording)
     t0 = rec.header.started
     start, duration = flight.flight_window(rec, t0)
-    events = flight.events_for(config, EventModel.STATIC, seed, start, max(duration, 1.0))
+    events = flight.events_for(config, EventModel.STATIC, seed, start, max(duration, 1.0),
+                               field=rec.header.field)  # as swarmctl analyze draws them
     events_path = out / "events.json"
     flight.save_events(events_path, events, t0)
     analysis = flight.analyze(rec, events, t0=t0)

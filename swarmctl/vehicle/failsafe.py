@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import Protocol
 
-from swarmctl.vehicle.types import Autopilot, LinkOptions
+from swarmctl.vehicle.types import Autopilot, FailsafeCheck, LinkOptions, VehicleError
 
 PX4_HOLD_ON_OFFBOARD_LOSS = 5  # COM_OBL_RC_ACT: 5 = Hold (0, the default, is Position mode)
 
@@ -52,3 +53,32 @@ def failsafe_params(autopilot: Autopilot, options: LinkOptions) -> list[Failsafe
             ),
         ]  # fmt: skip
     return []
+
+
+class Params(Protocol):
+    """One adapter's parameter access (pymavlink's ParamClient, MAVSDK's param plugin);
+    both return the value the autopilot reports afterwards. ``ptype`` is the type the
+    parameter has (MAVSDK reads each type with its own call; MAVLink's echo carries it)."""
+
+    async def read(self, name: str, ptype: ParamType, timeout_s: float) -> float: ...
+    async def write(self, name: str, value: float, ptype: ParamType, timeout_s: float) -> float: ...
+
+
+async def check_failsafe(
+    params: Params, wanted: list[FailsafeParam], apply: bool, timeout_s: float
+) -> list[FailsafeCheck]:
+    """Read each parameter, write the ones that differ (with ``apply``), report all; one
+    that cannot be read or written is reported unreadable."""
+    out = []
+    for p in wanted:
+        try:
+            found = await params.read(p.name, p.ptype, timeout_s)
+            applied = False
+            if apply and not FailsafeCheck(p.name, p.value, found).ok:
+                found = await params.write(p.name, p.value, p.ptype, timeout_s)
+                applied = FailsafeCheck(p.name, p.value, found).ok
+        except VehicleError:
+            out.append(FailsafeCheck(p.name, p.value, None, False, p.why))
+            continue
+        out.append(FailsafeCheck(p.name, p.value, found, applied, p.why))
+    return out

@@ -23,6 +23,7 @@ from collections.abc import AsyncIterator
 from urllib.parse import parse_qs
 
 from swarmctl.geo import Enu
+from swarmctl.vehicle.failsafe import failsafe_params
 from swarmctl.vehicle.link import Broadcast, Clock, SetpointGuard
 from swarmctl.vehicle.types import (
     Autopilot,
@@ -132,7 +133,8 @@ class FakeLink:
         failsafe as unset (``failsafe=unset``)."""
         self._refuse("ensure_failsafe")
         if self._failsafe_unset:
-            return [FailsafeCheck("GUID_TIMEOUT", 0.4, 3.0, False, "fake: not set")]
+            wanted = failsafe_params(Autopilot.ARDUPILOT, self._settings)
+            return [FailsafeCheck(p.name, p.value, 3.0, False, "fake: not set") for p in wanted]
         return []
 
     async def hold(self) -> None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+from collections import deque
 from collections.abc import AsyncIterator, Callable
 from typing import Protocol
 
@@ -26,6 +27,7 @@ from swarmctl.geo import Enu
 from swarmctl.vehicle.types import Autopilot, FailsafeCheck, LinkSettings, Setpoint, Telemetry
 
 Clock = Callable[[], float]
+MODE_RETRY_S = 1.5  # a mode change accepted but not shown this long is asked for again (PX4)
 
 
 class VehicleLink(Protocol):
@@ -211,3 +213,25 @@ def open_link(url: str, settings: LinkSettings, clock: Clock | None = None) -> V
     module, cls = target.split(":")
     factory: LinkFactory = getattr(importlib.import_module(module), cls)
     return factory(url, settings, clock or time.monotonic)
+
+
+class StatusTexts:
+    """The autopilot's recent STATUSTEXTs, for both adapters: the one that explains a
+    refused arm ("Arm: Need Position Estimate", "Arming denied: ...", "PreArm: ...")."""
+
+    WINDOW_S = 3.0  # a text this much older than the arm request does not explain it
+    ARM_TEXTS = ("arm", "prearm", "pre-arm", "preflight")  # how they start (lower case)
+
+    def __init__(self, clock: Clock) -> None:
+        self._clock = clock
+        self._texts: deque[tuple[float, str]] = deque(maxlen=16)  # (link time, text)
+
+    def add(self, text: str) -> None:
+        self._texts.append((self._clock(), text))
+
+    def arm_reason(self, since: float) -> str:
+        """The newest word on arming since ``since`` (less WINDOW_S), or ''."""
+        for at, text in reversed(self._texts):
+            if at >= since - self.WINDOW_S and text.lower().startswith(self.ARM_TEXTS):
+                return text
+        return ""

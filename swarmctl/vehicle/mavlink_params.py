@@ -1,5 +1,5 @@
-"""MAVLink parameter protocol for the pymavlink adapter, socket-free, and the check of the
-autopilot failsafe parameters (``swarmctl.vehicle.failsafe``) over it.
+"""MAVLink parameter protocol for the pymavlink adapter, socket-free (the failsafe check
+of ``swarmctl.vehicle.failsafe`` runs over it).
 
 ``ParamClient`` reads (PARAM_REQUEST_READ) and writes (PARAM_SET) one parameter at a time,
 re-sending every ``RETRY_S`` until the PARAM_VALUE echo or the deadline. Integers travel
@@ -16,8 +16,7 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from swarmctl.vehicle.failsafe import FailsafeParam
-from swarmctl.vehicle.types import CommandTimeout, FailsafeCheck
+from swarmctl.vehicle.types import CommandTimeout
 
 RETRY_S = 0.5
 _INT_FORMATS = {
@@ -54,8 +53,11 @@ Send = Callable[[bytes, float, int], None]
 class ParamClient:
     """One parameter operation at a time per name; answers come through ``on_value``."""
 
-    def __init__(self, send_read: Callable[[bytes], None], send_set: Send, bytewise: bool):
-        self._send_read, self._send_set, self.bytewise = send_read, send_set, bytewise
+    def __init__(
+        self, send_read: Callable[[bytes], None], send_set: Send, bytewise: Callable[[], bool]
+    ):
+        """``bytewise``: whether the autopilot heard so far encodes integers bytewise."""
+        self._send_read, self._send_set, self._bytewise = send_read, send_set, bytewise
         self._waiting: dict[str, asyncio.Future[tuple[float, int]]] = {}
         self._locks: dict[str, asyncio.Lock] = {}
 
@@ -65,12 +67,13 @@ class ParamClient:
         if fut is not None and not fut.done():
             fut.set_result((msg.param_value, msg.param_type))
 
-    async def read(self, name: str, timeout_s: float) -> float:
+    async def read(self, name: str, ptype: int, timeout_s: float) -> float:
+        """(``ptype``: unused, the PARAM_VALUE echo says the type.)"""
         return await self._exchange(name, lambda: self._send_read(name.encode()), timeout_s)
 
     async def write(self, name: str, value: float, ptype: int, timeout_s: float) -> float:
         """Set ``name``; returns the value the autopilot echoes (it may keep the old one)."""
-        wire = encode(value, ptype, self.bytewise)
+        wire = encode(value, ptype, self._bytewise())
         return await self._exchange(
             name, lambda: self._send_set(name.encode(), wire, ptype), timeout_s
         )
@@ -93,23 +96,4 @@ class ParamClient:
                 fut.cancel()
                 raise CommandTimeout(f"parameter {name}: no answer within {timeout_s:g} s")
             wire, ptype = fut.result()
-            return decode(wire, ptype, self.bytewise)
-
-
-async def check_failsafe(
-    params: ParamClient, wanted: list[FailsafeParam], apply: bool, timeout_s: float
-) -> list[FailsafeCheck]:
-    """Read each parameter, write the ones that differ (with ``apply``), report all."""
-    out = []
-    for p in wanted:
-        try:
-            found = await params.read(p.name, timeout_s)
-            applied = False
-            if apply and abs(found - p.value) > 1e-3:
-                found = await params.write(p.name, p.value, p.ptype, timeout_s)
-                applied = abs(found - p.value) <= 1e-3
-        except CommandTimeout:
-            out.append(FailsafeCheck(p.name, p.value, None, False, p.why))
-            continue
-        out.append(FailsafeCheck(p.name, p.value, found, applied, p.why))
-    return out
+            return decode(wire, ptype, self._bytewise())

@@ -40,8 +40,8 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 
 from swarmctl.geo import Enu
-from swarmctl.vehicle.failsafe import FailsafeParam, ParamType, failsafe_params
-from swarmctl.vehicle.link import Clock, SetpointGuard
+from swarmctl.vehicle.failsafe import ParamType, check_failsafe, failsafe_params
+from swarmctl.vehicle.link import MODE_RETRY_S, Clock, SetpointGuard
 from swarmctl.vehicle.mavsdk_stream import ZERO, SetpointStream
 from swarmctl.vehicle.mavsdk_telemetry import TelemetryFollower, VehicleState
 from swarmctl.vehicle.types import (
@@ -89,7 +89,6 @@ _POLL_S = 0.05
 _SUPERVISE_S = 0.1
 _CLOSE_SLACK_S = 3.0  # close() takes at most command_timeout_s + this
 _RESUBSCRIBE_S = 1.0
-_MODE_RETRY_S = 1.5  # a mode change accepted but not shown this long is asked for again
 
 
 class MavsdkLink:
@@ -396,7 +395,7 @@ class MavsdkLink:
             await self._call("arm", action.arm(), command=ARM_DISARM)
         except CommandDenied as refused:
             await asyncio.sleep(0.1)  # the reason follows the answer
-            reason = self._follower.arm_text(asked)
+            reason = self._follower.texts.arm_reason(asked)
             if reason:
                 raise CommandDenied(refused.command, refused.result, reason) from None
             raise
@@ -405,26 +404,8 @@ class MavsdkLink:
     async def ensure_failsafe(self, apply: bool) -> list[FailsafeCheck]:
         """Read (and with ``apply`` set) PX4's offboard-loss parameters (param plugin)."""
         wanted = failsafe_params(Autopilot.PX4, self._settings)
-        return [await self._check_param(p, apply) for p in wanted]
-
-    async def _check_param(self, p: FailsafeParam, apply: bool) -> FailsafeCheck:
-        param = self._param
-        if param is None or self._closed:
-            return FailsafeCheck(p.name, p.value, None, False, p.why)
-        is_int = p.ptype is ParamType.INT32
-        get = param.get_param_int if is_int else param.get_param_float
-        try:
-            found = float(await self._call(f"read {p.name}", get(p.name)))
-            if not apply or abs(found - p.value) <= 1e-3:
-                return FailsafeCheck(p.name, p.value, found, False, p.why)
-            value = int(p.value) if is_int else float(p.value)
-            put = param.set_param_int if is_int else param.set_param_float
-            await self._call(f"set {p.name}", put(p.name, value))
-            found = float(await self._call(f"read {p.name}", get(p.name)))
-        except VehicleError as e:
-            log.warning("%s: %s: %s", self._url, p.name, e)
-            return FailsafeCheck(p.name, p.value, None, False, p.why)
-        return FailsafeCheck(p.name, p.value, found, abs(found - p.value) <= 1e-3, p.why)
+        params = _PluginParams(self)
+        return await check_failsafe(params, wanted, apply, self._settings.command_timeout_s)
 
     async def disarm(self) -> None:
         _, action, _ = self._plugins("disarm")
@@ -510,7 +491,7 @@ class MavsdkLink:
                 try:
                     await self._until(
                         "set_guided", lambda: self._state.mode is FlightMode.GUIDED,
-                        min(_MODE_RETRY_S, max(0.0, entered - self._clock())), "OFFBOARD mode",
+                        min(MODE_RETRY_S, max(0.0, entered - self._clock())), "OFFBOARD mode",
                     )  # fmt: skip
                     break
                 except CommandTimeout:
@@ -670,3 +651,30 @@ class MavsdkLink:
             self._mavsdk.destroy()
         self._mavsdk = self._system = None
         self._follower.broadcast.close()
+
+
+class _PluginParams:
+    """``failsafe.Params`` over the link's MAVSDK param plugin (one call per type)."""
+
+    def __init__(self, link: MavsdkLink) -> None:
+        self._link = link
+
+    def _plugin(self, name: str) -> ParamAsync:
+        link = self._link
+        if link._param is None or link._closed:
+            raise LinkLost(f"parameter {name}: link closed")
+        return link._param
+
+    async def read(self, name: str, ptype: ParamType, timeout_s: float) -> float:
+        param = self._plugin(name)
+        get = param.get_param_int if ptype is ParamType.INT32 else param.get_param_float
+        return float(await self._link._call(f"read {name}", get(name), timeout_s))
+
+    async def write(self, name: str, value: float, ptype: ParamType, timeout_s: float) -> float:
+        param = self._plugin(name)
+        if ptype is ParamType.INT32:
+            put = param.set_param_int(name, int(value))
+        else:
+            put = param.set_param_float(name, float(value))
+        await self._link._call(f"set {name}", put, timeout_s)
+        return await self.read(name, ptype, timeout_s)

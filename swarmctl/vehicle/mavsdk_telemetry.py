@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any
@@ -19,7 +18,7 @@ from mavsdk.asyncio import System
 from mavsdk.asyncio.plugins import telemetry as mt
 
 from swarmctl.geo import Enu, GeoOrigin, geodetic_to_enu, ned_to_enu
-from swarmctl.vehicle.link import Broadcast, Clock
+from swarmctl.vehicle.link import Broadcast, Clock, StatusTexts
 from swarmctl.vehicle.mavsdk_stream import ZERO, Throttle
 from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
 
@@ -87,14 +86,7 @@ class TelemetryFollower:
         self.broadcast = Broadcast()
         self.bad_items = 0  # telemetry items that could not be applied
         self._bad_log = Throttle(5.0)
-        self._texts: deque[tuple[float, str]] = deque(maxlen=16)  # (link time, STATUSTEXT)
-
-    def arm_text(self, since: float, window_s: float = 3.0) -> str:
-        """PX4's newest word on arming since ``since`` (STATUSTEXT), or ''."""
-        for at, text in reversed(self._texts):
-            if at >= since - window_s and "arm" in text.lower():
-                return text
-        return ""
+        self.texts = StatusTexts(clock)
 
     def start(self, tel: mt.TelemetryAsync, system: System, spawn: Spawn) -> None:
         """Follow every stream the link needs, each in its own task."""
@@ -126,7 +118,7 @@ class TelemetryFollower:
             s.rc_link = bool(value.is_available)
 
         def text(value: mt.StatusText) -> None:
-            self._texts.append((self._clock(), str(value.text)))
+            self.texts.add(str(value.text))
             level = logging.DEBUG if value.type in _QUIET_TEXTS else logging.WARNING
             log.log(level, "%s says: %s", self._url, value.text)
 

@@ -21,16 +21,16 @@ import contextlib
 import logging
 import math
 import os
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import AsyncIterator, Coroutine
 from typing import Any
 
 from swarmctl.geo import Enu, enu_to_ned
 from swarmctl.vehicle import modes
-from swarmctl.vehicle.failsafe import failsafe_params
-from swarmctl.vehicle.link import Broadcast, Clock, SetpointGuard
+from swarmctl.vehicle.failsafe import check_failsafe, failsafe_params
+from swarmctl.vehicle.link import MODE_RETRY_S, Broadcast, Clock, SetpointGuard, StatusTexts
 from swarmctl.vehicle.mavlink_commands import CommandSender, Waiters
-from swarmctl.vehicle.mavlink_params import ParamClient, check_failsafe
+from swarmctl.vehicle.mavlink_params import ParamClient
 from swarmctl.vehicle.mavlink_telemetry import KEPT as _KEPT
 from swarmctl.vehicle.mavlink_telemetry import telemetry_from
 from swarmctl.vehicle.types import (
@@ -85,9 +85,6 @@ _DEAD_WAKEUPS = 50  # readable with nothing to read this many times in a row: EO
 # (Copter::ekf_has_absolute_position once armed): EKF_STATUS_REPORT flags
 _EKF_POSITION = M.EKF_POS_HORIZ_ABS
 _EKF_NO_POSITION = M.EKF_CONST_POS_MODE
-_MODE_RETRY_S = 1.5  # a mode change accepted but not shown this long is asked for again
-_ARM_TEXT_S = 3.0  # a STATUSTEXT this recent may explain a refused arm
-_ARM_TEXTS = ("arm", "prearm", "pre-arm", "preflight")  # how they start (lower case)
 _FAILSAFE_STATES = (M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY)
 _RC = M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
 
@@ -112,8 +109,9 @@ class PymavlinkLink:
         self._msgs: dict[str, Any] = {}  # latest message of each type we use
         self._latest: Telemetry | None = None
         self._empty_wakeups = 0
-        self._texts: deque[tuple[float, str]] = deque(maxlen=16)  # (link time, STATUSTEXT)
-        self._params = ParamClient(self._send_param_read, self._send_param_set, bytewise=False)
+        self._texts = StatusTexts(clock)
+        self._params = ParamClient(self._send_param_read, self._send_param_set,
+                                   bytewise=lambda: self._autopilot is Autopilot.PX4)  # fmt: skip
         self.counters: Counter[str] = Counter()
 
     # --- identity and state ------------------------------------------------------------
@@ -291,7 +289,6 @@ class PymavlinkLink:
                     await self._set_mode(FlightMode.HOLD)
 
     async def ensure_failsafe(self, apply: bool) -> list[FailsafeCheck]:
-        self._params.bytewise = self._autopilot is Autopilot.PX4
         wanted = failsafe_params(self._autopilot, self._settings)
         return await check_failsafe(self._params, wanted, apply, self._settings.mode_timeout_s)
 
@@ -344,18 +341,11 @@ class PymavlinkLink:
                 await self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             except CommandDenied as refused:
                 await asyncio.sleep(0.1)  # the autopilot's reason follows its ACK
-                reason = self._arm_text(asked)
+                reason = self._texts.arm_reason(asked)
                 if reason:
                     raise CommandDenied(refused.command, refused.result, reason) from None
                 raise
             await self._until(lambda: self.armed, self._settings.mode_timeout_s, "armed")
-
-    def _arm_text(self, since: float) -> str:
-        """The autopilot's newest word on arming since ``since`` (STATUSTEXT), or ''."""
-        for at, text in reversed(self._texts):
-            if at >= since - _ARM_TEXT_S and text.lower().startswith(_ARM_TEXTS):
-                return text
-        return ""
 
     async def disarm(self) -> None:
         async with self._operation:
@@ -445,7 +435,7 @@ class PymavlinkLink:
     async def _set_mode(self, mode: FlightMode, retry_rejected: bool = False) -> None:
         """DO_SET_MODE until the heartbeat shows ``mode``: a "not yet" (PX4 while the
         offboard signal builds) with ``retry_rejected``, and an accepted change that does
-        not show within _MODE_RETRY_S (seen on real PX4), are asked for again."""
+        not show within MODE_RETRY_S (seen on real PX4), are asked for again."""
         custom = modes.REQUEST[self._autopilot][mode]
         params = modes.set_mode_params(self._autopilot, custom)
         deadline = self._clock() + self._settings.mode_timeout_s
@@ -459,7 +449,7 @@ class PymavlinkLink:
                     raise
                 await asyncio.sleep(0.2)
                 continue
-            wait = min(_MODE_RETRY_S, max(0.0, deadline - self._clock()))
+            wait = min(MODE_RETRY_S, max(0.0, deadline - self._clock()))
             try:
                 await self._until(lambda: self.mode is mode, wait, f"mode {mode}")
                 return
@@ -557,7 +547,7 @@ class PymavlinkLink:
         elif kind == "PARAM_VALUE":
             self._params.on_value(msg)
         elif kind == "STATUSTEXT":
-            self._texts.append((self._clock(), str(msg.text)))
+            self._texts.add(str(msg.text))
             level = logging.WARNING if msg.severity <= M.MAV_SEVERITY_WARNING else logging.DEBUG
             _log.log(level, "%s says: %s", self._device, msg.text)
         elif kind in _KEPT:
