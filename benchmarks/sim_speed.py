@@ -89,7 +89,7 @@ def experiment() -> None:
             stderr=subprocess.DEVNULL,
         )
         wall = time.perf_counter() - t
-    points = len(plan(sorted(FIGURES)))
+    points = len(plan(sorted(FIGURES), PAPER))
     print(
         f"`swarmctl experiment --figure all --seeds 20` ({points} points x 20 seeds, default "
         f"workers): **{wall:.1f} s** wall, process start and compile included."

@@ -65,3 +65,14 @@ baselines:
     damped: false            # VirFID spreads faster without VF's no-overshoot cap (and does not chatter)
   rw_correlated:
     turn_sigma_deg: 10       # heading persists, perturbed by N(0, 10 deg) per period
+
+coverage:                    # SPEC 11, `--algorithm vf-coverage`; chosen in docs/tuning.md ("Coverage")
+  link_margin: 0.005         # spacing 199 m: in the simulator drone distances equal centre distances
+                             # (phase-locked orbits) and centres sit on their sites to 0.2 m, so 1 m
+                             # of margin holds every axis link; a real fleet needs more (live.yaml)
+  orbit_radius_m: 60         # a square cell's centre is 141 m from its corners: a 60 m orbit takes a
+                             # corner drone's 100 m disc over it once a lap (50 s at S_max / 2)
+  eta_site: 1.0              # pull toward the drone's site, per metre: arrives exactly, no creep
+  spread_from_m: 70          # the deployment's own spacing (500 m / sqrt(50)): the net forms compact
+  spread_hold_s: 10          # where the drones were deployed, for 10 s, then opens at
+  spread_rate_m_s: 3.4       # 3.4 m/s: the corner sites (4.2 steps out) move 14.4 m/s < S_max

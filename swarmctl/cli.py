@@ -16,7 +16,7 @@ import click
 from swarmctl.cli_common import UserError, load
 from swarmctl.config import ConfigError
 from swarmctl.core.events import EventModel
-from swarmctl.sim.algorithms import ALGORITHMS
+from swarmctl.sim.algorithms import ALGORITHMS, unusable
 
 DEFAULT_CONFIG = Path("configs/paper.yaml")
 LIVE_CONFIG = Path("configs/live.yaml")
@@ -101,6 +101,8 @@ def simulate(
         if plot.suffix.lower() != ".png":
             raise UserError(f"--plot {plot}: expected a .png file name")
         _prepare_output(plot, "--plot")  # fail before a long run, not after it
+    if (why := unusable(config, algorithm)) is not None:
+        raise UserError(f"--algorithm {algorithm}: {why}")
     seed_list = [config.seed + k for k in range(seeds)]
     try:
         check_size(config, seeds)
@@ -189,7 +191,7 @@ def experiment(
     except OSError as err:
         raise UserError(f"--out {out_dir}: cannot create it ({err.strerror})") from None
     seed_list = [config.seed + k for k in range(seeds)]
-    for job in plan(figures):  # every sweep point must be a valid config before any runs
+    for job in plan(figures, config):  # every sweep point must be a valid config before any runs
         try:
             check_size(config.with_overrides({job.key: job.x}), seeds)
         except ConfigError as err:
@@ -198,7 +200,8 @@ def experiment(
             ) from None
         except TooLarge as err:
             raise UserError(f"figure {job.figure}, {job.key} = {job.x:g}: {err}") from None
-    with tqdm(total=len(plan(figures)), desc="sweep points", unit="pt", file=sys.stderr) as bar:
+    total = len(plan(figures, config))
+    with tqdm(total=total, desc="sweep points", unit="pt", file=sys.stderr) as bar:
         points = run_experiment(
             config, figures, seed_list, workers or default_workers(), lambda _p: bar.update()
         )

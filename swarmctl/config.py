@@ -76,6 +76,18 @@ class VFSection(_Section):
     follow_root: bool
 
 
+class CoverageSection(_Section):
+    """Coverage mode (SPEC 11, ``vf-coverage``): the square lattice and its orbits; the
+    other constants (speeds, cohesion, relocation) are the ``vf`` section's."""
+
+    link_margin: Annotated[float, Meta(gt=0, lt=1)]  # spacing = (1 - margin) * R_comm
+    orbit_radius_m: Positive  # the phase-locked orbit around each lattice site
+    eta_site: Positive  # pull toward the drone's site, per metre
+    spread_from_m: Positive  # lattice spacing at deployment; it opens from there
+    spread_hold_s: NonNegative  # how long it stays that compact before it opens
+    spread_rate_m_s: NonNegative  # how fast the spacing opens (0: at full spacing at once)
+
+
 class RegionalSection(_Section):
     alpha: Fraction
     beta: Fraction
@@ -130,6 +142,7 @@ class Config(_Section):
     vf: VFSection
     events: EventsSection
     baselines: BaselinesSection
+    coverage: CoverageSection | None = None  # needed by vf-coverage only
     # live flight (agent, GCS); the simulator ignores them
     fleet: FleetSettings | None = None
     agent: AgentSettings = msgspec.field(default_factory=AgentSettings)
@@ -177,6 +190,11 @@ class Config(_Section):
                 f"must not exceed half of uav.speed_m_s ({u.speed_m_s / 2:g}): the root "
                 "shares the S_max budget with its circle",
             ),
+            (
+                self.coverage is not None and self.coverage.orbit_radius_m > u.sensing_range_m,
+                "coverage.orbit_radius_m",
+                f"must not exceed uav.sensing_range_m ({u.sensing_range_m:g})",
+            ),
             (u.root_id >= u.count, "uav.root_id", f"must be a node id below uav.count ({u.count})"),
             (
                 self.gossip.cell_m < u.comm_range_m,
@@ -204,9 +222,23 @@ class Config(_Section):
             if failed:
                 raise ValueError(f"{key}: {why}")
 
-    def vf_params(self) -> VFParams:
-        """The core's view of the VF constants (S_uav = S_max, Table 1)."""
+    def vf_params(self, coverage: bool = False) -> VFParams:
+        """The core's view of the VF constants (S_uav = S_max, Table 1); ``coverage``: of
+        coverage mode, the square lattice at (1 - margin) R_comm (SPEC 11)."""
         vf = self.vf
+        if coverage:
+            if self.coverage is None:
+                raise ValueError("coverage: this config has no coverage section (vf-coverage)")
+            cov = self.coverage
+            return self.vf_params()._replace(
+                square=True,
+                rho=self.coverage_spacing(),
+                r_circle=cov.orbit_radius_m,
+                eta_a=cov.eta_site,
+                spread_from=cov.spread_from_m,
+                spread_rate=cov.spread_rate_m_s,
+                spread_hold=cov.spread_hold_s,
+            )
         return VFParams(
             r_circle=vf.circle_radius_m,
             rho=vf.rho_m,
@@ -225,6 +257,19 @@ class Config(_Section):
             damped=vf.damped,
             follow_root=vf.follow_root,
         )
+
+    def coverage_spacing(self) -> float:
+        """Coverage mode's lattice spacing: (1 - margin) R_comm, unless the fleet fills a
+        larger block of the field (odd sites per side, as the block is centred on its
+        root in the middle): then the spacing at which it does, so no drone is spare."""
+        assert self.coverage is not None
+        rho = (1.0 - self.coverage.link_margin) * self.uav.comm_range_m
+        half = min(self.field.x_size_m, self.field.y_size_m) / 2 - self.coverage.orbit_radius_m
+        side = math.isqrt(self.uav.count)
+        side -= 1 - side % 2  # the largest odd number of sites per side the fleet fills
+        if side > 2 * math.floor(half / rho) + 1:
+            rho = min(rho, half / ((side - 1) // 2))
+        return rho
 
     def field_box(self) -> FieldBox:
         return FieldBox(0.0, 0.0, self.field.x_size_m, self.field.y_size_m)

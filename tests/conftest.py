@@ -1,4 +1,4 @@
-"""Shared fixtures: the paper configuration, loaded once."""
+"""Shared fixtures: the paper and live configurations, loaded once."""
 
 from __future__ import annotations
 
@@ -15,8 +15,14 @@ settings.load_profile("swarmctl")
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_YAML = REPO / "configs" / "paper.yaml"
+LIVE_YAML = REPO / "configs" / "live.yaml"
 
 
 @pytest.fixture(scope="session")
 def paper() -> Config:
     return load_config(PAPER_YAML)
+
+
+@pytest.fixture(scope="session")
+def live() -> Config:
+    return load_config(LIVE_YAML)

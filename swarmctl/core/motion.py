@@ -2,7 +2,8 @@
 
 A node never moves more than S_max * dT_m per period: the circle part is capped at half of
 it by eq. (9), the local part approaches the other half by eq. (10), and a root moving
-toward a relocation target is capped at the same half.
+toward a relocation target is capped at the same half. (``local_share`` gives the local
+part the whole budget instead, for coverage mode's opening net, when nobody circles.)
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ def root_step(cx: float, cy: float, tx: float, ty: float, p: VFParams) -> tuple[
     if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(cx) and math.isfinite(cy)):
         return 0.0, 0.0
     ux, uy, remaining = unit(tx - cx, ty - cy)
-    step = min(remaining, p.relocate_speed * p.dt, 0.5 * p.s_max * p.dt)
+    step = min(remaining, p.relocate_speed * p.dt, p.local_share * p.s_max * p.dt)
     return ux * step, uy * step
 
 
@@ -64,6 +65,7 @@ def vf_motion(
     """
     n_rows = f_circle.shape[0]
     half = 0.5 * p.s_max * p.dt
+    local = p.local_share * p.s_max * p.dt  # the local part's budget: half, by eq. (10)
     pos_next = np.empty((n_rows, 2))
     centre_next = np.empty((n_rows, 2))
     for i in range(n_rows):
@@ -73,7 +75,7 @@ def vf_motion(
             mx, my = root_step(centre[i, 0], centre[i, 1], root_target[i, 0], root_target[i, 1], p)
         else:
             ux, uy, fl = unit(f_local[i, 0], f_local[i, 1])
-            dist_l = force_step_length(fl, half, stiffness[i], p.damped)
+            dist_l = force_step_length(fl, local, stiffness[i], p.damped)
             mx = ux * dist_l
             my = uy * dist_l
             if p.follow_root:
@@ -83,9 +85,9 @@ def vf_motion(
                 mx += dx
                 my += dy
                 norm = math.sqrt(mx * mx + my * my)
-                if norm > half:
-                    mx *= half / norm
-                    my *= half / norm
+                if norm > local:
+                    mx *= local / norm
+                    my *= local / norm
         pos_next[i, 0] = pos[i, 0] + ucx * dist_c + mx
         pos_next[i, 1] = pos[i, 1] + ucy * dist_c + my
         centre_next[i, 0] = centre[i, 0] + mx
@@ -102,19 +104,23 @@ def _clip(xy: np.ndarray, lo_x: float, lo_y: float, hi_x: float, hi_y: float) ->
     return out
 
 
-def clip_to_box(xy: np.ndarray, box: FieldBox, margin: float = 0.0) -> np.ndarray:
-    """Geofence: clip points into the box shrunk by ``margin`` (projection, never expands).
-
-    Projection onto a convex set is non-expansive, so clipping a step that starts inside
-    the fence never lengthens it: the S_max bound survives the geofence. A margin wider
-    than the box collapses that axis to its middle line.
-    """
+def clip_bounds(box: FieldBox, margin: float = 0.0) -> tuple[float, float, float, float]:
+    """(x_min, y_min, x_max, y_max) of the box shrunk by ``margin``; a margin wider than
+    the box collapses that axis to its middle line."""
     mid_x = 0.5 * (box.x_min + box.x_max)
     mid_y = 0.5 * (box.y_min + box.y_max)
-    return _clip(
-        np.asarray(xy, dtype=np.float64),
+    return (
         min(box.x_min + margin, mid_x),
         min(box.y_min + margin, mid_y),
         max(box.x_max - margin, mid_x),
         max(box.y_max - margin, mid_y),
     )
+
+
+def clip_to_box(xy: np.ndarray, box: FieldBox, margin: float = 0.0) -> np.ndarray:
+    """Geofence: clip points into the box shrunk by ``margin`` (projection, never expands).
+
+    Projection onto a convex set is non-expansive, so clipping a step that starts inside
+    the fence never lengthens it: the S_max bound survives the geofence.
+    """
+    return _clip(np.asarray(xy, dtype=np.float64), *clip_bounds(box, margin))

@@ -6,6 +6,7 @@ the core never sees dicts or files.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 
@@ -28,6 +29,12 @@ class VFParams(NamedTuple):
     phase_locked: bool  # circle phase from the shared clock (True) or own angle (False)
     damped: bool  # cap Dist_L at the linearised distance to equilibrium (README)
     follow_root: bool  # monitors' centres also take their root's relocation step (README)
+    local_share: float = 0.5  # share of S_max dT_m the local step may take (eq. 10: half)
+    square: bool = False  # formation: False the paper's eq. (4) (hex), True the square
+    # lattice of coverage mode (SPEC 11), axes along the swarm frame's x and y
+    spread_from: float = math.nan  # square lattice: spacing at t = 0, m (NaN: rho)
+    spread_rate: float = 0.0  # square lattice: spacing growth, m/s, up to rho
+    spread_hold: float = 0.0  # square lattice: seconds at spread_from before it opens
 
 
 class FieldBox(NamedTuple):

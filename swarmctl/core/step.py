@@ -12,7 +12,13 @@ from typing import NamedTuple
 import numpy as np
 
 from swarmctl.core.forces import circle_force, cohesion_value, local_forces
-from swarmctl.core.motion import clip_to_box, vf_motion
+from swarmctl.core.lattice import (
+    lattice_forces,
+    lattice_spacing,
+    root_site_targets,
+    sight_range,
+)
+from swarmctl.core.motion import clip_bounds, clip_to_box, vf_motion
 from swarmctl.core.network import neighbour_csr
 from swarmctl.core.params import FieldBox, VFParams
 
@@ -41,20 +47,47 @@ class VFStep(NamedTuple):
 
 
 def vf_step(
-    rows: Rows, ptr: np.ndarray, idx: np.ndarray, t: float, params: VFParams, box: FieldBox
+    rows: Rows,
+    ptr: np.ndarray,
+    idx: np.ndarray,
+    t: float,
+    params: VFParams,
+    box: FieldBox,
+    sight: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> VFStep:
     """Eqs. (3)-(12) for the first ``ptr.size - 1`` rows (``ptr``/``idx``: their neighbours,
     CSR); later rows are neighbours only. Centres are kept R_circle inside the fence so
-    that the circles stay inside it too.
+    that the circles stay inside it too. The square lattice (``params.square``) also needs
+    ``sight``: the same rows' neighbours within ``sight_range(params)``, whose sites they
+    must know to pick a free one.
     """
     n_rows = ptr.size - 1
-    f_circle = circle_force(rows.pos, rows.centre, n_rows, t, params)
-    f_form, f_coh, stiffness = local_forces(
-        rows.centre, rows.cohesion, rows.root_centre, rows.is_root, rows.ids, ptr, idx, params
-    )
+    moving, root_target = params, rows.root_target
+    f_coh = np.zeros((n_rows, 2))
+    if params.square:
+        if sight is None:
+            raise ValueError("the square lattice needs the neighbours in sight_range")
+        fence = clip_bounds(box, params.r_circle)
+        spacing = lattice_spacing(params, t)
+        opening = spacing < params.rho
+        if opening:  # nobody circles, the local step has the whole budget (core.lattice)
+            moving = params._replace(r_circle=0.0, local_share=1.0, relocate_speed=params.s_max)
+        f_form, stiffness = lattice_forces(
+            rows.centre, rows.root_centre, rows.is_root, rows.ids, *sight, params, fence,
+            spacing, sight_range(params),
+        )  # fmt: skip
+        root_target = root_site_targets(
+            rows.root_centre[:n_rows], rows.is_root[:n_rows], rows.root_target, fence, opening
+        )
+    else:
+        f_form, f_coh, stiffness = local_forces(
+            rows.centre, rows.cohesion, rows.root_centre, rows.is_root, rows.ids, ptr, idx,
+            params,
+        )  # fmt: skip
+    f_circle = circle_force(rows.pos, rows.centre, n_rows, t, moving)
     pos_next, centre_next = vf_motion(
         rows.pos, rows.centre, f_circle, f_form + f_coh, stiffness, rows.is_root,
-        rows.root_centre, rows.root_target, params,
+        rows.root_centre, root_target, moving,
     )  # fmt: skip
     return VFStep(
         pos=clip_to_box(pos_next, box),
@@ -129,8 +162,11 @@ def node_step(
         centre[:1], root_centre[:1], is_root[:1], params.c_max, params.d_max
     )[0]
     ptr, idx = neighbour_csr(pos, heard.channel, alive, heard.ids, r_comm, 1)
+    sight = None
+    if params.square:
+        sight = neighbour_csr(pos, heard.channel, alive, heard.ids, sight_range(params), 1)
     rows = Rows(heard.ids, pos, centre, cohesion, is_root, root_centre, root_target)
-    step = vf_step(rows, ptr, idx, t, params, box)
+    step = vf_step(rows, ptr, idx, t, params, box, sight)
     return NodeStep(
         pos=step.pos[0], centre=step.centre[0], f_circle=step.f_circle[0],
         f_formation=step.f_formation[0], f_cohesion=step.f_cohesion[0],

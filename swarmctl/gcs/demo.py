@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import textwrap
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -21,7 +22,7 @@ import numpy as np
 from swarmctl.config import Config
 from swarmctl.core.events import EventModel
 from swarmctl.gcs import analyze as flight
-from swarmctl.gcs.observe import SwarmView
+from swarmctl.gcs.observe import SwarmView, format_view
 from swarmctl.gcs.recording import Recorder, header_for, read_recording
 from swarmctl.gcs.station import CommandFailed, GroundStation
 from swarmctl.gcs.station import warm_up as station_warm_up
@@ -90,19 +91,29 @@ class Mission:
         result = PhaseResult(name, ok, detail, time.monotonic() - start)
         self.result.phases.append(result)
         self.say(f"{name:<10} {'ok  ' if ok else 'FAIL'} {detail} ({result.seconds:.0f} s)")
+        if not ok:  # what the station saw when it gave up: the operator's first question
+            self.say(textwrap.indent(format_view(self.station.view()), "    "))
         return ok
+
+
+def spacing(view: SwarmView, channel: int) -> float:
+    """Median nearest-neighbour distance between a network's members (NaN below two)."""
+    net = view.network(channel)
+    members = set(net.members) if net is not None else set()
+    pos = np.array([(d.x, d.y) for d in view.drones if d.id in members])
+    if len(pos) < 2:
+        return math.nan
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    return float(np.median(d.min(axis=1)))
 
 
 def formed(view: SwarmView, channel: int, rho: float, count: int | None = None) -> bool:
     net = view.network(channel)
     if net is None or not net.connected or (count is not None and len(net.members) != count):
         return False
-    pos = np.array([(d.x, d.y) for d in view.drones if d.id in net.members])
-    if len(pos) < 2:
-        return True
-    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
-    np.fill_diagonal(d, np.inf)
-    return abs(float(np.median(d.min(axis=1))) - rho) <= 0.2 * rho
+    gap = spacing(view, channel)
+    return math.isnan(gap) or abs(gap - rho) <= 0.2 * rho
 
 
 async def fly(mission: Mission, drones: int, dwell_s: float) -> None:
@@ -180,7 +191,13 @@ async def fly(mission: Mission, drones: int, dwell_s: float) -> None:
             lambda v: v.network(new) is None and formed(v, 0, rho, drones), 150
         )
         await asyncio.sleep(dwell_s)
-        return ok, f"channel {new} merged into 0: one network of {drones}"
+        view = st.view()
+        net, left = view.network(0), view.network(new)
+        return ok, (
+            f"channel {new} merged into 0: {len(net.members) if net else 0} of {drones}"
+            f" in one network, spacing {spacing(view, 0):.0f} m (rho {rho:g})"
+            + (f", {len(left.members)} still on channel {new}" if left else "")
+        )
 
     async def land():
         out = await st.broadcast(Action.RTL, None)
@@ -248,8 +265,9 @@ def evaluate(
     rec = read_recording(recording)
     t0 = rec.header.started
     start, duration = flight.flight_window(rec, t0)
-    events = flight.events_for(config, EventModel.STATIC, seed, start, max(duration, 1.0),
-                               field=rec.header.field)  # as swarmctl analyze draws them
+    events = flight.events_for(
+        config, EventModel.STATIC, seed, start, max(duration, 1.0), field=rec.header.field
+    )  # as swarmctl analyze draws them
     events_path = out / "events.json"
     flight.save_events(events_path, events, t0)
     analysis = flight.analyze(rec, events, t0=t0)

@@ -21,6 +21,7 @@ from swarmctl.core.baselines import (
     virfid_step,
 )
 from swarmctl.core.forces import cohesion_value
+from swarmctl.core.lattice import sight_range
 from swarmctl.core.network import neighbour_csr
 from swarmctl.core.step import Rows, vf_step
 from swarmctl.sim.swarm import Swarm
@@ -44,9 +45,18 @@ def register(name: str) -> Callable[[StepperFactory], StepperFactory]:
     return add
 
 
+def unusable(config: Config, name: str) -> str | None:
+    """Why ``name`` cannot run on ``config`` (None: it can), checked before a run."""
+    if name not in ALGORITHMS:
+        return f"unknown algorithm {name!r}; known: {', '.join(ALGORITHMS)}"
+    if name == "vf-coverage" and config.coverage is None:
+        return "vf-coverage needs a coverage section in the config (see configs/paper.yaml)"
+    return None
+
+
 def comm_graph(swarm: Swarm, r_comm: float, by_id: bool = True) -> Graph:
     """Same-world, same-channel, alive nodes within R_comm (positions); ``by_id=False``
-    when the graph only serves the connectivity statistics."""
+    when the graph only serves the connectivity statistics. (Also serves other ranges.)"""
     rows = swarm.pos.shape[0]
     return neighbour_csr(swarm.pos, swarm.key(), swarm.alive, swarm.ids, r_comm, rows, by_id)
 
@@ -55,8 +65,10 @@ def comm_graph(swarm: Swarm, r_comm: float, by_id: bool = True) -> Graph:
 class VirtualForce:
     """The paper's scheme (SPEC sections 4-5)."""
 
+    coverage = False
+
     def __init__(self, config: Config, rngs: Sequence[np.random.Generator], swarm: Swarm):
-        self.params = config.vf_params()
+        self.params = config.vf_params(self.coverage)
         self.box = config.field_box()
         self.r_comm = config.uav.comm_range_m
 
@@ -67,7 +79,8 @@ class VirtualForce:
         cohesion = cohesion_value(swarm.centre, root_centre, swarm.is_root, p.c_max, p.d_max)
         rows = Rows(swarm.ids, swarm.pos, swarm.centre, cohesion, swarm.is_root, root_centre,
                     root_target)  # fmt: skip
-        nxt = vf_step(rows, ptr, idx, t, p, self.box)
+        sight = comm_graph(swarm, sight_range(p)) if p.square else None
+        nxt = vf_step(rows, ptr, idx, t, p, self.box, sight)
         if swarm.alive.all():
             swarm.pos, swarm.centre = nxt.pos, nxt.centre
         else:  # silent drones stay where they were last seen
@@ -75,6 +88,14 @@ class VirtualForce:
             swarm.pos[live] = nxt.pos[live]
             swarm.centre[live] = nxt.centre[live]
         return ptr, idx
+
+
+@register("vf-coverage")
+class CoverageForce(VirtualForce):
+    """Coverage mode (SPEC 11): the same step on the square lattice of the coverage
+    section, phase-locked orbits sized for its holes, opening from the deployment."""
+
+    coverage = True
 
 
 @register("virfid")

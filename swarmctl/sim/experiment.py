@@ -18,7 +18,7 @@ from pathlib import Path
 
 from swarmctl.config import Config
 from swarmctl.core.events import EventModel
-from swarmctl.sim.algorithms import ALGORITHMS
+from swarmctl.sim.algorithms import ALGORITHMS, unusable
 from swarmctl.sim.runner import RunResult, simulate
 
 FIGURES: dict[int, EventModel] = {
@@ -26,7 +26,7 @@ FIGURES: dict[int, EventModel] = {
     12: EventModel.MOBILE,
     13: EventModel.REGIONAL,
 }
-ALGORITHMS_PLOTTED = tuple(ALGORITHMS)  # the paper's three and rw-correlated
+ALGORITHMS_PLOTTED = tuple(ALGORITHMS)  # the paper's three, rw-correlated, vf-coverage
 
 
 @dataclass(frozen=True)
@@ -82,13 +82,19 @@ class Point:
         }
 
 
-def plan(figures: Iterable[int]) -> list[Job]:
+def plotted(config: Config) -> list[str]:
+    """The curves of a figure: every algorithm the config can run (vf-coverage needs its
+    coverage section)."""
+    return [a for a in ALGORITHMS_PLOTTED if unusable(config, a) is None]
+
+
+def plan(figures: Iterable[int], config: Config) -> list[Job]:
     return [
         Job(fig, sweep.name, sweep.key, x, alg)
         for fig in figures
         for sweep in SWEEPS
         for x in sweep.values
-        for alg in ALGORITHMS_PLOTTED
+        for alg in plotted(config)
     ]
 
 
@@ -105,7 +111,7 @@ def run_experiment(
     on_done: Callable[[Point], None] | None = None,
 ) -> list[Point]:
     """All points of ``figures``; ``workers`` processes (1: in this process)."""
-    jobs = sorted(plan(figures), key=lambda j: -j.cost)
+    jobs = sorted(plan(figures, config), key=lambda j: -j.cost)
     points: list[Point] = []
     if workers <= 1:
         for job in jobs:
@@ -125,7 +131,7 @@ def run_experiment(
             except BaseException:  # a failed point or Ctrl-C: do not run the rest
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
-    order = {j: k for k, j in enumerate(plan(figures))}
+    order = {j: k for k, j in enumerate(plan(figures, config))}
     return sorted(points, key=lambda p: order[p.job])
 
 

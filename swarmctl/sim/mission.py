@@ -1,4 +1,5 @@
-"""A scripted VF mission in the simulator: form, relocate, split toward a second site, merge.
+"""A scripted mission in the simulator: form, relocate, split toward a second site, merge
+(``vf`` or ``vf-coverage``).
 
 Used by the tests (tests/unit/sim/test_scenarios.py) and by the design comparison
 (benchmarks/tuning.py), so both judge exactly the same flight.
@@ -74,7 +75,7 @@ class MissionLog:
 
 
 def run_mission(
-    config: Config, seeds: Sequence[int], plan: MissionPlan | None = None
+    config: Config, seeds: Sequence[int], plan: MissionPlan | None = None, algorithm: str = "vf"
 ) -> MissionLog:
     """Fly ``plan`` on every seed at once; the config's field must leave room to move.
 
@@ -82,7 +83,7 @@ def run_mission(
     plan = plan or MissionPlan()
     speed = config.vf.relocate_speed_m_s
     cfg = config.with_overrides({"sim.duration_s": plan.duration(speed)})
-    sim = Simulation(cfg, "vf", seeds)
+    sim = Simulation(cfg, algorithm, seeds)
     root = cfg.uav.root_id
     swarm, worlds, log = sim.swarm, range(len(seeds)), MissionLog(sim=sim, root_id=root)
 

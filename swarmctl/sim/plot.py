@@ -17,6 +17,7 @@ from swarmctl.sim.runner import Outcome
 
 _STYLE = {
     "vf": dict(color="tab:blue", marker="o"),
+    "vf-coverage": dict(color="tab:red", marker="D"),
     "virfid": dict(color="tab:orange", marker="s"),
     "rw": dict(color="tab:green", marker="^"),
     "rw-correlated": dict(color="tab:gray", marker="v", linestyle="--"),

@@ -24,7 +24,7 @@ from swarmctl.core.events import (
     generate_events,
 )
 from swarmctl.core.network import component_labels, keys_connected
-from swarmctl.sim.algorithms import ALGORITHMS
+from swarmctl.sim.algorithms import ALGORITHMS, unusable
 from swarmctl.sim.swarm import Swarm
 
 
@@ -92,8 +92,8 @@ class Simulation:
     """S seeds of one algorithm stepped together; tracks of every node at every period."""
 
     def __init__(self, config: Config, algorithm: str, seeds: Sequence[int]):
-        if algorithm not in ALGORITHMS:
-            raise ValueError(f"unknown algorithm {algorithm!r}; known: {', '.join(ALGORITHMS)}")
+        if (why := unusable(config, algorithm)) is not None:
+            raise ValueError(why)
         check_size(config, len(seeds))
         self.config = config
         self.seeds = list(seeds)

@@ -32,7 +32,7 @@ def test_the_demo_flies_every_phase_and_analyze_agrees(tmp_path):
     result = swarmctl(
         "demo", "--drones", "12", "--duration", "3", "--out", str(out), "--json", timeout=540
     )
-    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.returncode == 0, result.stderr[-6000:]
     report = json.loads(result.stdout)
     assert set(report) >= {"phases", "edr", "delivered_edr", "drones", "out"}
     names = [p["name"] for p in report["phases"]]

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from swarmctl.cli import cli
 
-from ..conftest import PAPER_YAML, REPO
+from ..conftest import LIVE_YAML, PAPER_YAML, REPO
 
 SHORT = ["--config", str(PAPER_YAML), "--set", "sim.duration_s=200"]
 
@@ -77,6 +77,10 @@ def test_simulate_text_and_plot(tmp_path):
         (["--plot", "out.jpg"], "expected a .png"),
         (["--seeds", "0"], "0 is not in the range"),
         (["--algorithm", "teleport"], "Invalid value for '--algorithm'"),
+        (
+            ["--config", str(LIVE_YAML), "--algorithm", "vf-coverage"],
+            "--algorithm vf-coverage: vf-coverage needs a coverage section",
+        ),
     ],
 )
 def test_user_errors_are_one_line_with_exit_code_2(args, needle):
@@ -133,5 +137,5 @@ def test_experiment_writes_csv_and_png(tmp_path, monkeypatch):
     )
     assert result.exit_code == 0, result.output
     lines = (tmp_path / "fig13.csv").read_text().splitlines()
-    assert lines[0] == "figure,sweep,x,algorithm,edr_mean,edr_ci95,seeds" and len(lines) == 13
+    assert lines[0] == "figure,sweep,x,algorithm,edr_mean,edr_ci95,seeds" and len(lines) == 16
     assert (tmp_path / "fig13.png").read_bytes()[:4] == b"\x89PNG"

@@ -60,6 +60,19 @@ def write(tmp_path: Path, mutate) -> Path:
         (lambda r: r["sim"].update(dt_s=2000), "sim.dt_s: must not exceed sim.duration_s"),
         (lambda r: r["sim"].update(dt_s=6), "sim.dt_s: must not exceed events.dt_min_s"),
         (lambda r: r["uav"].update(comm_range_m=0.001), "field.x_size_m: the field spans"),
+        (
+            lambda r: r["coverage"].update(orbit_radius_m=150),
+            "coverage.orbit_radius_m: must not exceed uav.sensing_range_m",
+        ),
+        (
+            lambda r: r["coverage"].update(link_margin=0),
+            "coverage.link_margin: expected `float` > 0",
+        ),
+        (
+            lambda r: r["coverage"].update(link_margin=1),
+            "coverage.link_margin: expected `float` < 1",
+        ),
+        (lambda r: r["coverage"].pop("spread_rate_m_s"), "coverage.spread_rate_m_s: missing"),
     ],
 )
 def test_bad_values_are_named_with_file_and_key(tmp_path, mutate, expected):

@@ -120,7 +120,7 @@ def test_refused_splits_and_relocations_change_nothing(paper):
 
 
 def test_same_seed_same_numbers_alone_or_in_a_batch(paper):
-    for algorithm in ("vf", "virfid", "rw", "rw-correlated"):
+    for algorithm in ("vf", "vf-coverage", "virfid", "rw", "rw-correlated"):
         alone = Simulation(paper, algorithm, [3])
         alone.run(120)
         batch = Simulation(paper, algorithm, [1, 3, 5])
