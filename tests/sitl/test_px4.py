@@ -71,7 +71,10 @@ def test_a_killed_agent_leaves_a_hovering_drone(fleet):
     first = statistics.median(s.rel_alt_m for s in later if s.t < later[0].t + 2.0)
     last = statistics.median(s.rel_alt_m for s in later if s.t > later[-1].t - 2.0)
     assert abs(last - first) < 1.0, (first, last)
-    assert later[-1].speed_h < 0.5
+    # and no longer flying its last setpoint (5 m/s): PX4's Hold keeps creeping back to
+    # its hold point at up to ~0.55 m/s for a while (seen 8-14 s after the kill in CI)
+    speeds = [s.speed_h for s in later]
+    assert statistics.median(speeds) < 0.6 and max(speeds) < 1.0, speeds[-10:]
 
 
 def test_a_restarted_agent_rejoins(fleet):
