@@ -17,10 +17,11 @@ How a network gets there from the 500 m deployment square, fast and connected:
   steps into a free site nearer its root, and when crowded out takes a free site it sees,
   or else walks out and round the rim of the block until it finds one.
 - **The block centres on its root.** Sites are ranked by square rings around the root's
-  site, so a network settles as a square block around its root, clipped by the fence. An
-  idle root takes its centre to its site of the fence-centred lattice (a lattice offset at
-  random would lose a row or a column of the field); once open, the lattice is anchored at
-  the root's centre, so a root on its way to a target carries its block with it.
+  site, so a network settles as a square block around its root, clipped by the fence. A
+  root with no relocation target takes its centre to the middle of the fence, the field
+  the network is there to cover (a block anchored anywhere else would lose a row or a
+  column of the field); once open, the lattice is anchored at the root's centre, so a
+  root on its way to a target carries its block with it (``follow_root``).
 
 Sites are judged where they will be once the net is open, so the compact net already has
 the shape of the open one. Pure and compiled, like ``forces``: no clock, no RNG.
