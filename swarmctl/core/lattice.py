@@ -11,8 +11,8 @@ How a network gets there from the 500 m deployment square, fast and connected:
   local step has the whole S_max budget (in step for all, so drone distances stay centre
   distances); when it is open every drone starts circling at once, in phase.
 - **Sites are shared.** While the net opens, the drones a drone sees share the sites around
-  it greedily, nearest pair first: drones that see the same crowd compute the same
-  sharing, so the compact net forms without contention. Once open, a drone keeps its site
+  it greedily, nearest pair first: neighbours, who see nearly the same crowd and sites,
+  compute nearly the same sharing, so the compact net forms with little contention. Once open, a drone keeps its site
   while no neighbour sits on it with a better claim (nearer, or as near with a lower id),
   steps into a free site nearer its root, and when crowded out takes a free site it sees,
   or else walks out and round the rim of the block until it finds one.
@@ -56,8 +56,10 @@ def lattice_spacing(params: VFParams, t: float) -> float:
 
 def sight_range(params: VFParams) -> float:
     """How far a drone must know its network's states to judge the sites next to its own
-    (and their diagonals) from anywhere in its cell: two lattice steps. Farther than
-    R_comm: these states reach it over the mesh, as the agent's gossip cells deliver them."""
+    along the axes, and those on the diagonals once it sits near its own site: two lattice
+    steps (on drone positions, which in step equal centres plus one shared offset).
+    Farther than R_comm: these states reach it over the mesh, as the agent's gossip cells
+    deliver them."""
     return 2.0 * params.rho
 
 
@@ -72,16 +74,16 @@ def root_site_targets(
     middle of the fence, the field the network is there to cover (its block centres on
     its root). ``centre``/``is_root``/``target``: the rows' roots' centres, whether the row
     is a root, and its root's target. Members get the same point, so ``follow_root``
-    carries them along, but not while the net opens: their sites then scale about the
-    fence's middle, wherever the root is."""
+    carries them along. While the net opens, every root goes to the middle (at up to
+    S_max: nobody circles) and members follow nobody, their sites scaling about the
+    middle; a relocation ordered meanwhile waits until the net is open, then carries the
+    whole block."""
     out = target.copy()
     if opening:
-        out[~is_root] = np.nan
-    idle = (
-        ~np.isfinite(target).all(axis=1)
-        & np.isfinite(centre).all(axis=1)
-        & (is_root | (not opening))
-    )
+        out[:] = np.nan
+        out[is_root & np.isfinite(centre).all(axis=1)] = fence_middle(fence)
+        return out
+    idle = ~np.isfinite(target).all(axis=1) & np.isfinite(centre).all(axis=1)
     out[idle] = fence_middle(fence)
     return out
 
@@ -165,10 +167,12 @@ def _shared_site(
                 site_x[n_sites] = sx
                 site_y[n_sites] = sy
                 n_sites += 1
+    if n_sites == 0:  # no site of the open net within reach: nothing to share here
+        return kx, ky, False
     members = np.empty(ptr[i + 1] - ptr[i] + 1, dtype=np.int64)
     members[0] = i
     n_members = 1
-    near = ((reach + 1) * rho) ** 2  # farther members compete for none of these sites
+    near = ((reach + 1) * rho) ** 2  # farther members rarely reach these sites first
     for k in range(ptr[i], ptr[i + 1]):
         j = idx[k]
         if abs(centre[j, 0] - rx) + abs(centre[j, 1] - ry) <= COINCIDENT_M:
@@ -214,7 +218,7 @@ def _rim_step(
 ) -> tuple[float, float]:
     """The next site of a drone with no free site in sight: one step straight out from
     the root while that stays inside the fence, else one step counter-clockwise around
-    it along the fence. Members step inward into vacancies, which so move out to the rim,
+    it along the fence (or, far outside it, the nearest site inside). Members step inward into vacancies, which so move out to the rim,
     where a drone going round finds every one of them."""
     ux = kx - root_x
     uy = ky - root_y
@@ -232,7 +236,12 @@ def _rim_step(
         return kx + out_x, ky + out_y
     if round_dot > -math.inf:
         return kx + round_x, ky + round_y
-    return kx, ky
+    # not even a neighbouring site inside the fence: the nearest site that is
+    lo_x = math.ceil((fence[0] - ax) / rho_open)
+    hi_x = math.floor((fence[2] - ax) / rho_open)
+    lo_y = math.ceil((fence[1] - ay) / rho_open)
+    hi_y = math.floor((fence[3] - ay) / rho_open)
+    return min(max(kx, lo_x), hi_x), min(max(ky, lo_y), hi_y)
 
 
 @njit(cache=True)
@@ -256,7 +265,7 @@ def lattice_forces(
     n_rows = ptr.size - 1
     force = np.zeros((n_rows, 2))
     stiffness = np.zeros(n_rows)
-    judge = sight - 0.5 * rho  # a farther site could hide an occupant out of sight
+    judge = sight - 0.5 * rho  # a farther site could hide a nearly settled occupant
     reach = min(REACH, int(judge // rho))
     width = 2 * reach + 1
     free_x = np.empty(width * width)

@@ -33,7 +33,7 @@ def force_step_length(force_norm: float, budget: float, stiffness: float, damped
 @njit(cache=True)
 def root_step(cx: float, cy: float, tx: float, ty: float, p: VFParams) -> tuple[float, float]:
     """A root centre's move this period: straight toward its target (NaN: none) by
-    min(remaining, relocate_speed dT_m, S_max dT_m / 2)."""
+    min(remaining, relocate_speed dT_m, local_share S_max dT_m)."""
     if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(cx) and math.isfinite(cy)):
         return 0.0, 0.0
     ux, uy, remaining = unit(tx - cx, ty - cy)
@@ -58,7 +58,8 @@ def vf_motion(
     A root's centre holds still unless it has a relocation target (``root_target`` of a
     root row is its own target). Monitors move centre and drone by u(F^L) Dist_L; with
     ``follow_root`` they add their root's step, computed from the root's broadcast centre
-    and target, and the sum is capped at S_max dT_m / 2. The drone adds u(F^C) Dist_C.
+    and target, and the sum is capped at local_share S_max dT_m (eq. 10: S_max dT_m / 2).
+    The drone adds u(F^C) Dist_C.
     With ``damped``, Dist_L never exceeds |F^L| / stiffness, the distance at which the
     linearised formation force would vanish: a step never jumps past the equilibrium, so
     a stiff lattice does not chatter (README, deviations).

@@ -103,6 +103,16 @@ def test_no_member_takes_the_root_site_or_one_outside_the_fence(params):
     assert np.allclose(goes_to, block(params, steps=((-1, 0),))[0])  # the only site left
 
 
+def test_a_drone_with_no_site_of_the_open_net_in_reach_heads_back_inside(params):
+    # while the net opens (spacing 70 m) a drone far outside the fence sees no site it
+    # may take: it steps toward the fence instead of failing
+    centres = [(1000.0, 1000.0), (1000.0 + 12 * params.spread_from, 1000.0)]
+    fence = (1000.0 - 2 * params.rho, 1000.0 - 2 * params.rho, 1000.0 + 2 * params.rho,
+             1000.0 + 2 * params.rho)  # fmt: skip
+    force, _ = site_forces(params, centres, spacing=params.spread_from, fence=fence)
+    assert np.isfinite(force).all() and force[1][0] < 0.0
+
+
 def test_the_net_holds_compact_then_opens_at_its_rate_up_to_rho(params):
     p = params
     assert lattice_spacing(p, 0.0) == lattice_spacing(p, p.spread_hold) == p.spread_from

@@ -50,6 +50,29 @@ def test_coverage_detects_more_than_vf_and_the_correlated_walk_and_stays_connect
     assert max(walk.connected_fraction) < 0.1  # the walk's detections never reach the GCS
 
 
+def test_no_drone_ever_flies_faster_than_s_max_in_coverage_mode(paper):
+    # the opening gives the local step the whole budget (nobody circles); once open the
+    # circle and local steps take half each: S_max dT_m per period all along
+    sim = Simulation(paper, "vf-coverage", SEEDS)
+    sim.run(150)
+    steps = np.linalg.norm(np.diff(sim.tracks, axis=0), axis=-1)
+    budget = paper.uav.speed_m_s * paper.sim.dt_s
+    assert steps.max() <= budget + 1e-9, steps.max()
+    assert steps[20:50].max() > 0.9 * budget  # the opening really uses it
+
+
+def test_a_relocation_ordered_while_the_net_opens_waits_until_it_is_open(paper):
+    sim = Simulation(paper, "vf-coverage", [0])
+    sim.run(5)
+    sim.swarm.relocate(0, 0, (900.0, 750.0))
+    sim.run(40)  # still opening (10 s hold + 38 s at 3.4 m/s)
+    assert np.allclose(sim.swarm.centre[0], [750.0, 750.0])  # the root went to the middle
+    sim.run(100)
+    moved = sim.swarm.centre[0][0] - 750.0
+    assert 0.0 < moved < 150.0  # on its way, at relocate_speed, carrying the block
+    assert sim.connected[45:100, 0].all()
+
+
 @pytest.fixture(scope="module")
 def story(paper):
     """Form, relocate 500 m east, split 20 toward a second site, merge: in coverage mode."""
@@ -81,7 +104,9 @@ def test_coverage_merge_makes_one_lattice_again(story, paper):
     for w in range(6):
         rows = sim.swarm.rows_of(w)
         assert (sim.swarm.channel[rows] == story.root_id).all()
-        assert conn[:300, w].any(), w
+        first = int(np.argmax(conn[:, w]))
+        assert conn[:, w].any() and first < 300, (w, first)
+        assert conn[first:, w].mean() >= 0.8, (w, conn[first:, w].mean())  # 0.84-0.93 seen
         assert np.median(nearest(sim.swarm.centre[rows])) == pytest.approx(rho, abs=0.5)
     # merged drones hop into the block's free sites; an axis hop at 0.995 R_comm leaves
     # the hopping drone out of range for a few seconds (README), then it is one network
