@@ -12,8 +12,9 @@ How a network gets there from the 500 m deployment square, fast and connected:
   distances); when it is open every drone starts circling at once, in phase.
 - **Sites are shared.** While the net opens, the drones a drone sees share the sites around
   it greedily, nearest pair first: neighbours, who see nearly the same crowd and sites,
-  compute nearly the same sharing, so the compact net forms with little contention. Once open, a drone keeps its site
-  while no neighbour sits on it with a better claim (nearer, or as near with a lower id),
+  compute nearly the same sharing, so the compact net forms with little contention.
+  Once open, a drone keeps its site while no neighbour sits on it with a better claim
+  (nearer, or as near with a lower id),
   steps into a free site nearer its root, and when crowded out takes a free site it sees,
   or else walks out and round the rim of the block until it finds one.
 - **The block centres on its root.** Sites are ranked by square rings around the root's
@@ -218,8 +219,9 @@ def _rim_step(
 ) -> tuple[float, float]:
     """The next site of a drone with no free site in sight: one step straight out from
     the root while that stays inside the fence, else one step counter-clockwise around
-    it along the fence (or, far outside it, the nearest site inside). Members step inward into vacancies, which so move out to the rim,
-    where a drone going round finds every one of them."""
+    it along the fence (or, far outside it, the nearest site inside). Members step inward
+    into vacancies, which so move out to the rim, where a drone going round finds every
+    one of them."""
     ux = kx - root_x
     uy = ky - root_y
     out_x, out_y, out_dot = 0.0, 0.0, 0.0
