@@ -64,13 +64,14 @@ def test_a_killed_agent_leaves_a_hovering_drone(fleet):
     v = fleet.observer.vehicle(fleet.sysids[1])
     assert v.custom_mode == HOLD, v.modes[-3:]  # PX4's offboard-loss action: Hold
     # hovering, not sinking (PX4's default action, Position mode without RC, sinks at
-    # 0.7-0.85 m/s): the altitude kept over 6 s, judged on medians (PX4 SIH's reported
-    # altitude has +-1 m steps lasting a few tenths of a second)
+    # 0.7-0.85 m/s, so >= 2.8 m between the medians of the first and last 2 s of 6 s):
+    # the altitude kept within 1.5 m, judged on medians (PX4 SIH's reported altitude has
+    # +-1 m steps lasting a few tenths of a second; 1.18 m was seen once in CI)
     time.sleep(6.0)
     later = fleet.track(1, time.monotonic() - 6.0)
     first = statistics.median(s.rel_alt_m for s in later if s.t < later[0].t + 2.0)
     last = statistics.median(s.rel_alt_m for s in later if s.t > later[-1].t - 2.0)
-    assert abs(last - first) < 1.0, (first, last)
+    assert abs(last - first) < 1.5, (first, last)
     # and no longer flying its last setpoint (5 m/s): PX4's Hold keeps creeping back to
     # its hold point at up to ~0.55 m/s for a while (seen 8-14 s after the kill in CI)
     speeds = [s.speed_h for s in later]
