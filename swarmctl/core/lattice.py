@@ -64,8 +64,9 @@ def sight_range(params: VFParams) -> float:
     return 2.0 * params.rho
 
 
-def fence_middle(fence: Fence) -> np.ndarray:
-    return np.array([0.5 * (fence[0] + fence[2]), 0.5 * (fence[1] + fence[3])])
+@njit(cache=True)
+def fence_middle(fence: Fence) -> tuple[float, float]:
+    return 0.5 * (fence[0] + fence[2]), 0.5 * (fence[1] + fence[3])
 
 
 def root_site_targets(
@@ -79,12 +80,11 @@ def root_site_targets(
     S_max: nobody circles) and members follow nobody, their sites scaling about the
     middle; a relocation ordered meanwhile waits until the net is open, then carries the
     whole block."""
-    out = target.copy()
+    heard = np.isfinite(centre).all(axis=1)
     if opening:
-        out[:] = np.nan
-        out[is_root & np.isfinite(centre).all(axis=1)] = fence_middle(fence)
-        return out
-    idle = ~np.isfinite(target).all(axis=1) & np.isfinite(centre).all(axis=1)
+        out, idle = np.full_like(target, np.nan), is_root & heard
+    else:
+        out, idle = target.copy(), heard & ~np.isfinite(target).all(axis=1)
     out[idle] = fence_middle(fence)
     return out
 
@@ -136,6 +136,31 @@ def _inside(fence: Fence, ax: float, ay: float, rho_open: float, sx: float, sy: 
 
 
 @njit(cache=True)
+def _window(
+    kx: float, ky: float, reach: int, own: bool, root_x: float, root_y: float,
+    ax: float, ay: float, rho_open: float, fence: Fence,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The sites within ``reach`` steps of (kx, ky) a member may take: inside the fence
+    once the net is open, not the root's, and (``own`` False) not (kx, ky) itself.
+    Returns (steps x, steps y, how many), in one fixed order."""
+    width = 2 * reach + 1
+    site_x = np.empty(width * width)
+    site_y = np.empty(width * width)
+    n = 0
+    for mx in range(-reach, reach + 1):
+        for my in range(-reach, reach + 1):
+            sx = kx + mx
+            sy = ky + my
+            if (mx == 0 and my == 0 and not own) or (sx == root_x and sy == root_y):
+                continue
+            if _inside(fence, ax, ay, rho_open, sx, sy):
+                site_x[n] = sx
+                site_y[n] = sy
+                n += 1
+    return site_x, site_y, n
+
+
+@njit(cache=True)
 def _shared_site(
     centre: np.ndarray,
     ptr: np.ndarray,
@@ -156,18 +181,7 @@ def _shared_site(
     sites within ``reach`` of it greedily, nearest pair first. Returns (sx, sy, got one)."""
     kx = round((centre[i, 0] - ax) / rho)
     ky = round((centre[i, 1] - ay) / rho)
-    width = 2 * reach + 1
-    site_x = np.empty(width * width)
-    site_y = np.empty(width * width)
-    n_sites = 0
-    for mx in range(-reach, reach + 1):
-        for my in range(-reach, reach + 1):
-            sx = kx + mx
-            sy = ky + my
-            if (sx != root_x or sy != root_y) and _inside(fence, ax, ay, rho_open, sx, sy):
-                site_x[n_sites] = sx
-                site_y[n_sites] = sy
-                n_sites += 1
+    site_x, site_y, n_sites = _window(kx, ky, reach, True, root_x, root_y, ax, ay, rho_open, fence)
     if n_sites == 0:  # no site of the open net within reach: nothing to share here
         return kx, ky, False
     members = np.empty(ptr[i + 1] - ptr[i] + 1, dtype=np.int64)
@@ -274,8 +288,7 @@ def lattice_forces(
     free_y = np.empty(width * width)
     free_d = np.empty(width * width)
     opening = rho < p.rho
-    mid_x = 0.5 * (fence[0] + fence[2])
-    mid_y = 0.5 * (fence[1] + fence[3])
+    mid_x, mid_y = fence_middle(fence)
     for i in range(n_rows):
         rx = root_centre[i, 0]
         ry = root_centre[i, 1]
@@ -302,25 +315,23 @@ def lattice_forces(
             own_rank = _rank(kx, ky, root_x, root_y)
             n_free = 0
             best_d = math.inf
-            for mx in range(-reach, reach + 1):
-                for my in range(-reach, reach + 1):
-                    sx = kx + mx
-                    sy = ky + my
-                    if (mx == 0 and my == 0) or (sx == root_x and sy == root_y):
-                        continue
-                    if not _inside(fence, ax, ay, p.rho, sx, sy):
-                        continue
-                    d = math.hypot(ax + sx * rho - centre[i, 0], ay + sy * rho - centre[i, 1])
-                    if d > judge or _better_claims(centre, ids, ptr, idx, i, ax, ay, rho, sx, sy):
-                        continue
-                    if behind == 0:  # on its own site: only a nearer one to the root, nearest
-                        if _rank(sx, sy, root_x, root_y) < own_rank and d < best_d:
-                            best_x, best_y, best_d = sx, sy, d
-                    else:
-                        free_x[n_free] = sx
-                        free_y[n_free] = sy
-                        free_d[n_free] = d
-                        n_free += 1
+            site_x, site_y, n_sites = _window(
+                kx, ky, reach, False, root_x, root_y, ax, ay, p.rho, fence
+            )
+            for q in range(n_sites):
+                sx = site_x[q]
+                sy = site_y[q]
+                d = math.hypot(ax + sx * rho - centre[i, 0], ay + sy * rho - centre[i, 1])
+                if d > judge or _better_claims(centre, ids, ptr, idx, i, ax, ay, rho, sx, sy):
+                    continue
+                if behind == 0:  # on its own site: only a nearer one to the root, nearest
+                    if _rank(sx, sy, root_x, root_y) < own_rank and d < best_d:
+                        best_x, best_y, best_d = sx, sy, d
+                else:
+                    free_x[n_free] = sx
+                    free_y[n_free] = sy
+                    free_d[n_free] = d
+                    n_free += 1
             if behind > 0 and n_free > 0:  # crowded out: the behind-th nearest free site
                 f = np.argsort(free_d[:n_free])[min(behind, n_free) - 1]
                 best_x, best_y = free_x[f], free_y[f]
