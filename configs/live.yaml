@@ -42,6 +42,16 @@ vf:
   follow_root: true          # members' centres also take the root's relocation step, as broadcast in
                              # its beacon (README): cohesion alone cannot drag a formed lattice
 
+coverage:                    # SPEC 11: `agent.formation: coverage` (docs/tuning.md "Coverage mode")
+  link_margin: 0.05          # spacing 57 m = 0.95 R_comm: a flown orbit is off its circle by up to
+                             # ~2 m and centres lag their sites, so links keep 3 m to spare
+  orbit_radius_m: 18         # 0.3 x 60: a corner drone's 30 m disc sweeps the cell's middle
+                             # (40 m from each site) once a lap (23 s at S_max / 2)
+  eta_site: 1.0              # pull toward the drone's site, per metre: arrives exactly, no creep
+  spread_from_m: 20          # the fleet takes off from a 20 m grid (LocalFleet): the net forms that
+  spread_hold_s: 5           # compact for 5 s after its root starts monitoring (its beacon says when),
+  spread_rate_m_s: 3         # then opens at 3 m/s, to 57 m in 17 s
+
 events:
   count: 100                 # Table 1
   dt_min_s: 5                # Table 1: dT_min
@@ -77,6 +87,7 @@ agent:
   layer_step_m: 3
   layers: 4
   auto_takeoff: false        # wait for the GCS's takeoff command
+  formation: vf              # the paper's VF; `coverage`: the coverage section's square lattice
   state_rate_hz: 5
   min_separation_m: 15       # SPEC 6 default
   isolation_timeout_s: 10
@@ -93,4 +104,4 @@ gossip:
   neighbour_timeout_s: 3.0
   sign_states: true
   sharding: auto
-  cell_m: 60                 # = R_comm
+  cell_m: 120                # >= R_comm; coverage mode: >= two lattice steps (2 x 57 m)

@@ -345,20 +345,31 @@ def launch(
 
 
 @cli.command()
-@click.option("--drones", type=click.IntRange(3, 100), default=20, show_default=True)
+@click.option(
+    "--drones",
+    type=click.IntRange(3, 100),
+    default=None,
+    help="Drones to fly [default: 20; with --coverage 25, a full 5 x 5 block].",
+)
 @click.option(
     "--duration",
     type=click.FloatRange(min=0),
-    default=20.0,
-    show_default=True,
-    help="Seconds each formation is held before the next phase.",
+    default=None,
+    help="Seconds each formation is held before the next phase [default: 20]; with "
+    "--coverage, seconds of monitoring recorded [default: 180].",
+)
+@click.option(
+    "--coverage",
+    is_flag=True,
+    help="Fly coverage mode (agent.formation: coverage) on a field sized for the fleet: "
+    "take off, record the monitoring, land; then its EDR beside the simulator's.",
 )
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("demo-out"))
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object at the end.")
 @live_config_option
 @set_option
-def demo(drones, duration, out, seed, as_json, config_path, overrides) -> None:
+def demo(drones, duration, coverage, out, seed, as_json, config_path, overrides) -> None:
     """Fly the whole system on this machine: router, mock fleet, agents, ground station
     and recorder; take off, form, relocate, split, merge, return; then the flight's EDR."""
     import asyncio
@@ -368,6 +379,14 @@ def demo(drones, duration, out, seed, as_json, config_path, overrides) -> None:
     from swarmctl.logs import setup_logging
 
     config = load(config_path, overrides, live=True)
+    if coverage and config.coverage is None:
+        raise UserError("--coverage: the config has no coverage section")
+    if duration is None:
+        duration = 180.0 if coverage else 20.0
+    if drones is None:
+        drones = 25 if coverage else 20
+    if coverage and duration < 10 * config.sim.dt_s:
+        raise UserError(f"--duration {duration:g}: coverage mode records at least 10 periods")
     _prepare_output(out / "flight.jsonl", "--out")
     setup_logging(level=logging.WARNING)
 
@@ -375,7 +394,7 @@ def demo(drones, duration, out, seed, as_json, config_path, overrides) -> None:
         click.echo(line, err=as_json)
 
     try:
-        result = asyncio.run(run_demo(config, drones, duration, out, seed, say))
+        result = asyncio.run(run_demo(config, drones, duration, out, seed, say, coverage))
     except KeyboardInterrupt:
         click.echo("interrupted: everything stopped", err=True)
         sys.exit(130)

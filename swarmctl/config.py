@@ -195,6 +195,11 @@ class Config(_Section):
                 "coverage.orbit_radius_m",
                 f"must not exceed uav.sensing_range_m ({u.sensing_range_m:g})",
             ),
+            (
+                self.agent.formation == "coverage" and self.coverage is None,
+                "agent.formation",
+                "coverage needs a coverage section",
+            ),
             (u.root_id >= u.count, "uav.root_id", f"must be a node id below uav.count ({u.count})"),
             (
                 self.gossip.cell_m < u.comm_range_m,
@@ -221,6 +226,13 @@ class Config(_Section):
         for failed, key, why in checks:
             if failed:
                 raise ValueError(f"{key}: {why}")
+        if self.agent.formation == "coverage" and self.gossip.cell_m < (
+            sight := 2 * self.coverage_spacing()
+        ):
+            raise ValueError(
+                f"gossip.cell_m: must be at least {sight:g} m in coverage mode (two lattice "
+                "steps): a sharded drone must hear the sites next to its own"
+            )
 
     def vf_params(self, coverage: bool = False) -> VFParams:
         """The core's view of the VF constants (S_uav = S_max, Table 1); ``coverage``: of
@@ -257,6 +269,10 @@ class Config(_Section):
             damped=vf.damped,
             follow_root=vf.follow_root,
         )
+
+    def flown_params(self) -> VFParams:
+        """The constants agents fly by: ``agent.formation``'s (the paper's VF or coverage)."""
+        return self.vf_params(coverage=self.agent.formation == "coverage")
 
     def coverage_spacing(self) -> float:
         """Coverage mode's lattice spacing: (1 - margin) R_comm, unless the fleet fills a

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import secrets
 import socket
 import tempfile
@@ -39,12 +40,18 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def mock_origin(config: Config) -> tuple[float, float, float]:
-    """Where the mock fleet's first home goes: the centre of the field (geodetic)."""
+def mock_origin(config: Config, shift_m: float = 0.0) -> tuple[float, float, float]:
+    """Where the mock fleet's first home goes: the centre of the field (geodetic), moved
+    ``shift_m`` south and west."""
     assert config.fleet is not None
     box = config.field_box()
-    centre = ((box.x_min + box.x_max) / 2, (box.y_min + box.y_max) / 2)
+    centre = ((box.x_min + box.x_max) / 2 - shift_m, (box.y_min + box.y_max) / 2 - shift_m)
     return enu_to_geodetic(*centre, 0.0, config.fleet.geo_origin)
+
+
+def grid_extent(count: int, spacing_m: float) -> float:
+    """How far the mock fleet's grid of ``count`` homes reaches along each axis (m)."""
+    return (math.ceil(math.sqrt(count)) - 1) * spacing_m
 
 
 @dataclass
@@ -54,6 +61,7 @@ class LocalFleet:
     personality: Personality = Personality.PX4
     spacing_m: float = 20.0
     vehicle_params: dict[str, float] = field(default_factory=dict)  # set on every vehicle
+    centred: bool = False  # the grid of homes centred on the field's centre (else from it)
     agents: list[Agent] = field(default_factory=list)
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
     mock: FleetThread | None = None
@@ -85,9 +93,9 @@ class LocalFleet:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         router_conf, _ = router_config([self.endpoint])
         self._router = await asyncio.wait_for(asyncio.to_thread(zenoh.open, router_conf), 15)
-        mock_config = FleetConfig(
-            self.count, self.personality, mock_origin(self.config), spacing_m=self.spacing_m
-        )
+        shift = grid_extent(self.count, self.spacing_m) / 2 if self.centred else 0.0
+        origin = mock_origin(self.config, shift)
+        mock_config = FleetConfig(self.count, self.personality, origin, spacing_m=self.spacing_m)
         self.mock = FleetThread(MockServer(mock_config, base_port=0))
         self.mock.start()
         for i in range(self.count):

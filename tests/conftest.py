@@ -26,3 +26,11 @@ def paper() -> Config:
 @pytest.fixture(scope="session")
 def live() -> Config:
     return load_config(LIVE_YAML)
+
+
+@pytest.fixture(scope="session")
+def live_coverage(live) -> Config:
+    """live.yaml flying coverage mode, on the field the demo sizes for 20 drones."""
+    from swarmctl.gcs.demo import coverage_config
+
+    return coverage_config(live, 20)

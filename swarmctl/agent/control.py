@@ -37,6 +37,7 @@ class RootView(NamedTuple):
 
     centre: Vec2 | None  # None: not heard yet
     target: Vec2 | None  # relocation target, None: holding still
+    lattice_age: float = math.inf  # coverage mode: s since the network's lattice began
 
 
 class ForceUpdate(NamedTuple):
@@ -78,7 +79,7 @@ def force_update(
         ids[r], pos[r], centre[r], channel[r] = s.id, s.pos, s.centre, s.channel
         cohesion[r], alive[r] = s.cohesion, in_network(s)
     role = OwnRole(own.is_root, root.centre if root.centre is not None else own.centre,
-                   root.target)  # fmt: skip
+                   root.target, root.lattice_age)  # fmt: skip
     step = node_step(Heard(ids, pos, centre, channel, cohesion, alive), role, t, params, box,
                      r_comm)  # fmt: skip
     vx = (step.pos[0] - own.pos[0]) / params.dt
@@ -116,7 +117,9 @@ def warm_up(params: VFParams, box: FieldBox, r_comm: float) -> None:
     )
     for is_root in (True, False):
         own = Own(0, 0, is_root, (cx, cy), (cx, cy))
-        force_update(own, [other], RootView((cx, cy), (cx + 5.0, cy)), 0.0, params, box, r_comm)
+        for age in (0.0, math.inf):  # coverage mode: an opening and an open net
+            root = RootView((cx, cy), (cx + 5.0, cy), age)
+            force_update(own, [other], root, 0.0, params, box, r_comm)
 
 
 class Orbit(NamedTuple):

@@ -109,7 +109,7 @@ async def start_agents(
     if len(ids) != len(vehicles):
         raise LaunchError("one vehicle connection per agent id is needed")
     key, settings, fleet = fleet_key(config), link_settings(config), fleet_of(config)
-    warm_up(config.vf_params(), config.field_box(), config.uav.comm_range_m)
+    warm_up(config.flown_params(), config.field_box(), config.uav.comm_range_m)
     try:
         links = [open_link(vehicle, settings) for vehicle in vehicles]
     except ValueError as err:

@@ -45,6 +45,9 @@ class Membership:
     root_target: Vec2 | None = None
     root_heard_at: float = -math.inf  # last fresh beacon of the channel
     joined_at: float = 0.0  # when this node took its channel (the root-loss grace)
+    # coverage mode: when its network's lattice began to form (the root's beacon says);
+    # kept through a split (the new network is already open) and an election
+    lattice_t0: float | None = None
     elections: int = 0
 
     @classmethod
@@ -61,7 +64,19 @@ class Membership:
 
     # --- as root -----------------------------------------------------------------------
     def beacon(self, centre: Vec2, t: float, seq: int) -> RootBeacon:
-        return RootBeacon(self.channel, self.node_id, t, seq, centre, self.target, self.epoch)
+        return RootBeacon(
+            self.channel, self.node_id, t, seq, centre, self.target, self.epoch, self.lattice_t0
+        )
+
+    def begin_lattice(self, now: float) -> None:
+        """As root in coverage mode: the network's lattice begins to form now, unless it
+        already has (a split's or an elected root keeps the network's)."""
+        if self.lattice_t0 is None:
+            self.lattice_t0 = now
+
+    def lattice_age(self, now: float) -> float:
+        """Seconds since its network's lattice began to form (0: not yet)."""
+        return 0.0 if self.lattice_t0 is None else max(0.0, now - self.lattice_t0)
 
     def relocate(self, point: Vec2) -> None:
         if point != self.target:
@@ -98,6 +113,8 @@ class Membership:
             self.is_root, self.target = False, None  # a better claim: follow it
         self.root_id, self.epoch = beacon.root, beacon.epoch
         self.root_centre, self.root_target = beacon.centre, beacon.target
+        if beacon.lattice_t0 is not None:
+            self.lattice_t0 = beacon.lattice_t0
         self.root_heard_at = max(self.root_heard_at, heard_at)
 
     def hear_root_state(self, heard: Sequence[NodeState], now: float) -> None:

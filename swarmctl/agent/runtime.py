@@ -37,6 +37,7 @@ from swarmctl.agent.decide import AgentState, CommandIn, OpDone, Rules, Running,
 from swarmctl.agent.membership import Membership
 from swarmctl.agent.phases import VF_PHASES, LoopStats, Phase
 from swarmctl.config import Config
+from swarmctl.core.lattice import is_opening
 from swarmctl.geo import Enu
 from swarmctl.gossip.messages import Ack, Command, ControlTrace, Flag, NodeState, in_network
 from swarmctl.gossip.node import GossipNode
@@ -63,7 +64,8 @@ class Agent:
         fresh link after a failed connect or a released one (None: retry the same)."""
         self.node_id, self.link, self.gossip, self.config = node_id, link, gossip, config
         self._clock, self._mono, self._reopen = clock, mono, reopen
-        self.settings, self.params = config.agent, config.vf_params()
+        self.settings = config.agent
+        self.params = config.flown_params()
         self.box = config.field_box()
         self.rules = Rules(node_id, self.settings, config.fleet.size if config.fleet else None)
         self.state: AgentState = core.initial(clock(), mono())
@@ -203,17 +205,20 @@ class Agent:
             return
         pos = (tel.position.east_m, tel.position.north_m)
         centre = self.centre or pos
+        p = self.params
         own = Own(self.node_id, m.channel, m.is_root, pos, centre)
-        root = RootView(centre, m.target) if m.is_root else RootView(m.root_centre, m.root_target)
-        upd = force_update(
-            own, heard, root, now, self.params, self.box, self.config.uav.comm_range_m
-        )
+        if m.is_root and p.square:
+            m.begin_lattice(now)
+        age = m.lattice_age(now) if p.square else math.inf
+        root = (RootView(centre, m.target, age) if m.is_root
+                else RootView(m.root_centre, m.root_target, age))  # fmt: skip
+        upd = force_update(own, heard, root, now, p, self.box, self.config.uav.comm_range_m)
         self.centre, self.cohesion, self.last_update = upd.centre, upd.cohesion, upd
-        if m.is_root:
+        if m.is_root and not p.square:  # coverage mode: its block stays anchored there
             m.reached(upd.centre)
         self._vf_velocity, self._vf_at = upd.velocity, self._mono()
-        p = self.params
-        if p.phase_locked and p.r_circle > 0 and self.settings.orbit_gain > 0:
+        circling = p.r_circle > 0 and not is_opening(p, age)  # an opening net does not circle
+        if p.phase_locked and circling and self.settings.orbit_gain > 0:
             drift = ((upd.centre[0] - centre[0]) / p.dt, (upd.centre[1] - centre[1]) / p.dt)
             self._orbit = (now, centre, drift)
         else:

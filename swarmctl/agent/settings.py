@@ -7,7 +7,7 @@ Defaults are the safe ones for a multicopter swarm (SPEC 6); the config file's `
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 from msgspec import Meta
@@ -46,6 +46,9 @@ class AgentSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     layer_step_m: NonNegative = 3.0  # drone i flies at altitude_m + (i % layers) * layer_step_m
     layers: Annotated[int, Meta(ge=1, le=64)] = 4
     auto_takeoff: bool = False  # take off at start instead of waiting for a takeoff command
+    # what the network flies: the paper's VF lattice, or coverage mode (SPEC 11: the
+    # square lattice of the config's coverage section, as `simulate --algorithm vf-coverage`)
+    formation: Literal["vf", "coverage"] = "vf"
     state_rate_hz: Annotated[float, Meta(ge=0.5, le=50)] = 5.0  # NodeState and beacon rate
     safety_rate_hz: Annotated[float, Meta(ge=5, le=50)] = 10.0  # separation/fence refresh
     min_separation_m: Positive = 15.0  # SPEC 6: repulsion between actual positions below this

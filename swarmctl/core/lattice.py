@@ -55,6 +55,11 @@ def lattice_spacing(params: VFParams, t: float) -> float:
     return min(params.rho, params.spread_from + opened)
 
 
+def is_opening(params: VFParams, lattice_age: float) -> bool:
+    """Is a square lattice this old still opening (nobody circles yet)?"""
+    return params.square and lattice_spacing(params, lattice_age) < params.rho
+
+
 def sight_range(params: VFParams) -> float:
     """How far a drone must know its network's states to judge the sites next to its own
     along the axes, and those on the diagonals once it sits near its own site: two lattice

@@ -7,6 +7,7 @@ for the same situation (tests/unit/core/test_step.py proves it).
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -54,12 +55,15 @@ def vf_step(
     params: VFParams,
     box: FieldBox,
     sight: tuple[np.ndarray, np.ndarray] | None = None,
+    lattice_age: float | None = None,
 ) -> VFStep:
     """Eqs. (3)-(12) for the first ``ptr.size - 1`` rows (``ptr``/``idx``: their neighbours,
     CSR); later rows are neighbours only. Centres are kept R_circle inside the fence so
     that the circles stay inside it too. The square lattice (``params.square``) also needs
     ``sight``: the same rows' neighbours within ``sight_range(params)``, whose sites they
-    must know to pick a free one.
+    must know to pick a free one, and ``lattice_age``: how long ago the network's lattice
+    began to form (default ``t``: the simulator's networks form at t = 0; an agent's root
+    announces when its own began).
     """
     n_rows = ptr.size - 1
     moving, root_target = params, rows.root_target
@@ -68,7 +72,7 @@ def vf_step(
         if sight is None:
             raise ValueError("the square lattice needs the neighbours in sight_range")
         fence = clip_bounds(box, params.r_circle)
-        spacing = lattice_spacing(params, t)
+        spacing = lattice_spacing(params, t if lattice_age is None else lattice_age)
         opening = spacing < params.rho
         if opening:  # nobody circles, the local step has the whole budget (core.lattice)
             moving = params._replace(r_circle=0.0, local_share=1.0, relocate_speed=params.s_max)
@@ -116,6 +120,7 @@ class OwnRole(NamedTuple):
     is_root: bool
     root_centre: tuple[float, float]  # its root's centre (a root: its own)
     root_target: tuple[float, float] | None  # the relocation target, None: holding still
+    lattice_age: float = math.inf  # s since its network's lattice began to form (coverage)
 
 
 class NodeStep(NamedTuple):
@@ -166,7 +171,7 @@ def node_step(
     if params.square:
         sight = neighbour_csr(pos, heard.channel, alive, heard.ids, sight_range(params), 1)
     rows = Rows(heard.ids, pos, centre, cohesion, is_root, root_centre, root_target)
-    step = vf_step(rows, ptr, idx, t, params, box, sight)
+    step = vf_step(rows, ptr, idx, t, params, box, sight, own.lattice_age)
     return NodeStep(
         pos=step.pos[0], centre=step.centre[0], f_circle=step.f_circle[0],
         f_formation=step.f_formation[0], f_cohesion=step.f_cohesion[0],

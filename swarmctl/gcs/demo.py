@@ -27,7 +27,8 @@ from swarmctl.gcs.recording import Recorder, header_for, read_recording
 from swarmctl.gcs.station import CommandFailed, GroundStation
 from swarmctl.gcs.station import warm_up as station_warm_up
 from swarmctl.gossip.messages import Action
-from swarmctl.local_fleet import LocalFleet
+from swarmctl.local_fleet import LocalFleet, grid_extent
+from swarmctl.sim.runner import simulate
 
 POLL_S = 0.5
 
@@ -45,6 +46,8 @@ class DemoResult:
     phases: list[PhaseResult] = field(default_factory=list)
     edr: float = math.nan
     delivered_edr: float = math.nan
+    sim_edr: float = math.nan  # coverage mode: the simulator's on the same config and seed
+    sim_duration_s: float = math.nan  # ... over the recording's window, as analyze draws events
     drones: int = 0
     out: str = ""
     files: dict[str, str] = field(default_factory=dict)
@@ -58,6 +61,8 @@ class DemoResult:
             "phases": [{"name": p.name, "ok": p.ok, "detail": p.detail} for p in self.phases],
             "edr": _finite_or_none(self.edr),
             "delivered_edr": _finite_or_none(self.delivered_edr),
+            "sim_edr": _finite_or_none(self.sim_edr),
+            "sim_duration_s": _finite_or_none(self.sim_duration_s),
             "drones": self.drones,
             "out": self.out,
             "files": self.files,
@@ -70,9 +75,26 @@ def _finite_or_none(value: float) -> float | None:
 
 
 class Mission:
-    def __init__(self, station: GroundStation, config: Config, say: Callable[[str], None]):
+    def __init__(
+        self,
+        station: GroundStation,
+        config: Config,
+        say: Callable[[str], None],
+        recorder: Callable[[], Recorder] | None = None,
+    ):
+        """``recorder`` opens the flight's recording (``record``); None: nothing recorded."""
         self.station, self.config, self.say = station, config, say
         self.result = DemoResult()
+        self._open_recorder, self._recorder = recorder, None
+        self.recording_since = math.nan  # monotonic
+
+    def record(self) -> None:
+        if self._open_recorder is not None and self._recorder is None:
+            self._recorder, self.recording_since = self._open_recorder(), time.monotonic()
+
+    def stop_recording(self) -> None:
+        if self._recorder is not None:
+            self._recorder.close()
 
     async def until(self, what: Callable[[SwarmView], bool], timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -116,21 +138,36 @@ def formed(view: SwarmView, channel: int, rho: float, count: int | None = None) 
     return math.isnan(gap) or abs(gap - rho) <= 0.2 * rho
 
 
+FLYING = {"monitoring", "joining"}
+
+
+async def takeoff(mission: Mission, drones: int) -> tuple[bool, str]:
+    """Every drone heard, then a takeoff for all, until every one flies in its network."""
+    st = mission.station
+    heard = await mission.until(lambda v: len(v.drones) == drones, 60)
+    if not heard:
+        return False, f"only {len(st.view().drones)} of {drones} drones heard"
+    out = await st.broadcast(Action.TAKEOFF, None)
+    ok = out.ok and await mission.until(
+        lambda v: sum(d.phase in FLYING for d in v.drones) == drones, 90
+    )
+    return ok, f"{sum(d.phase in FLYING for d in st.view().drones)}/{drones} flying"
+
+
+async def land(mission: Mission, drones: int) -> tuple[bool, str]:
+    st = mission.station
+    out = await st.broadcast(Action.RTL, None)
+    ok = out.ok and await mission.until(
+        lambda v: all(d.phase == "on_ground" for d in v.drones) and len(v.drones) == drones,
+        150,
+    )
+    return ok, f"{sum(d.phase == 'on_ground' for d in st.view().drones)}/{drones} landed"
+
+
 async def fly(mission: Mission, drones: int, dwell_s: float) -> None:
     """The scripted mission; stops at the first phase that fails (then everyone lands)."""
     st, cfg = mission.station, mission.config
     rho, box = cfg.vf.rho_m, cfg.field_box()
-    flying = {"monitoring", "joining"}
-
-    async def takeoff():
-        heard = await mission.until(lambda v: len(v.drones) == drones, 60)
-        if not heard:
-            return False, f"only {len(st.view().drones)} of {drones} drones heard"
-        out = await st.broadcast(Action.TAKEOFF, None)
-        ok = out.ok and await mission.until(
-            lambda v: sum(d.phase in flying for d in v.drones) == drones, 90
-        )
-        return ok, f"{sum(d.phase in flying for d in st.view().drones)}/{drones} flying"
 
     async def form():
         ok = await mission.until(lambda v: formed(v, 0, rho, drones), 90)
@@ -199,16 +236,8 @@ async def fly(mission: Mission, drones: int, dwell_s: float) -> None:
             + (f", {len(left.members)} still on channel {new}" if left else "")
         )
 
-    async def land():
-        out = await st.broadcast(Action.RTL, None)
-        ok = out.ok and await mission.until(
-            lambda v: all(d.phase == "on_ground" for d in v.drones) and len(v.drones) == drones,
-            150,
-        )
-        return ok, f"{sum(d.phase == 'on_ground' for d in st.view().drones)}/{drones} landed"
-
     for name, step in [
-        ("takeoff", takeoff),
+        ("takeoff", lambda: takeoff(mission, drones)),
         ("form", form),
         ("relocate", relocate),
         ("split", split),
@@ -216,7 +245,59 @@ async def fly(mission: Mission, drones: int, dwell_s: float) -> None:
     ]:
         if not await mission.phase(name, step):
             break
-    await mission.phase("rtl+land", land)
+    await mission.phase("rtl+land", lambda: land(mission, drones))
+
+
+async def fly_coverage(mission: Mission, drones: int, window_s: float) -> None:
+    """Coverage mode (SPEC 11): take off, then record ``window_s`` seconds of monitoring
+    from the moment every drone flies (the net forming included, as in the simulator),
+    judge the lattice formed and still formed at the end, and land."""
+    st, cfg = mission.station, mission.config
+    rho = cfg.coverage_spacing()
+
+    async def form():
+        mission.record()
+        ok = await mission.until(lambda v: formed(v, 0, rho, drones), window_s)
+        took = time.monotonic() - mission.recording_since
+        return ok, f"channel 0: square lattice at rho {rho:g} m after {took:.0f} s"
+
+    async def monitor():
+        left = mission.recording_since + window_s - time.monotonic()
+        await asyncio.sleep(max(0.0, left))
+        mission.stop_recording()
+        view = st.view()
+        net = view.network(0)
+        ok = formed(view, 0, rho, drones)
+        size = len(net.members) if net else 0
+        return ok, f"{window_s:g} s recorded; {size} drones, spacing {spacing(view, 0):.0f} m"
+
+    for name, step in [
+        ("takeoff", lambda: takeoff(mission, drones)),
+        ("form", form),
+        ("monitor", monitor),
+    ]:
+        if not await mission.phase(name, step):
+            break
+    mission.stop_recording()
+    await mission.phase("rtl+land", lambda: land(mission, drones))
+
+
+def coverage_config(config: Config, drones: int) -> Config:
+    """The demo's coverage mode: ``agent.formation: coverage`` on a square field sized for
+    the fleet, the smallest odd number of lattice sites per side that seats every drone
+    (the block centres on its root in the middle), and the simulator's deployment square
+    as wide as the mock fleet's grid of homes (centred on the field's centre)."""
+    if config.coverage is None:
+        raise ValueError("--coverage: the config has no coverage section")
+    rho = (1.0 - config.coverage.link_margin) * config.uav.comm_range_m
+    side = math.ceil(math.sqrt(drones))
+    side += 1 - side % 2
+    field = side * rho
+    grid = grid_extent(drones, LocalFleet.spacing_m)
+    return config.with_overrides({
+        "agent.formation": "coverage", "uav.count": drones, "field.x_size_m": field,
+        "field.y_size_m": field, "uav.deploy_square_m": min(grid, field),
+    })  # fmt: skip
 
 
 async def run_demo(
@@ -226,35 +307,66 @@ async def run_demo(
     out: Path,
     seed: int,
     say: Callable[[str], None],
+    coverage: bool = False,
 ) -> DemoResult:
+    """The scripted mission (``fly``), or with ``coverage`` the coverage-mode flight
+    (``fly_coverage``: ``dwell_s`` is then its recorded window), then the EDR."""
     out.mkdir(parents=True, exist_ok=True)
     recording = out / "flight.jsonl"
     if recording.exists():
         recording.unlink()  # a demo writes its own folder afresh
     # low layers and a low RTL altitude keep the demo short; a real fleet sets its own
     config = config.with_overrides({"agent.altitude_m": 10.0, "agent.layer_step_m": 2.0})
+    if coverage:
+        config = coverage_config(config, drones)
     rtl_alt = config.agent.layer_altitude(config.agent.layers - 1) + 5.0
     params = {"RTL_RETURN_ALT": rtl_alt}
     station_warm_up(config.uav.comm_range_m)  # agents warm up theirs in LocalFleet
-    async with LocalFleet(config, drones, vehicle_params=params) as fleet:
+    async with LocalFleet(config, drones, vehicle_params=params, centred=coverage) as fleet:
         say(f"{drones} mock PX4 vehicles, {drones} agents and a Zenoh router on 127.0.0.1")
         station = GroundStation(fleet.observer, fleet.config)
-        recorder = Recorder.open_with(recording, header_for(fleet.config, None, time.time()))
-        recorder.attach(fleet.observer)
-        mission = Mission(station, fleet.config, say)
+
+        def recorder() -> Recorder:
+            rec = Recorder.open_with(recording, header_for(fleet.config, None, time.time()))
+            rec.attach(fleet.observer)
+            return rec
+
+        mission = Mission(station, fleet.config, say, recorder)
         try:
-            await fly(mission, drones, dwell_s)
+            if coverage:
+                await fly_coverage(mission, drones, dwell_s)
+            else:
+                mission.record()
+                await fly(mission, drones, dwell_s)
         finally:
-            recorder.close()
+            mission.stop_recording()
     result = mission.result
     result.drones, result.out = drones, str(out)
     try:
         result.files = evaluate(config, recording, out, seed, result)
-    except ValueError as err:  # nothing recorded (stopped before any drone was heard)
+    except (ValueError, OSError) as err:  # nothing recorded (stopped before any drone was heard)
         result.phases.append(PhaseResult("edr", False, str(err)))
         return result
     say(f"EDR {result.edr:.3f} (delivered {result.delivered_edr:.3f}), static events, seed {seed}")
+    if coverage:
+        result.sim_edr, result.sim_duration_s = simulated_edr(config, recording, seed)
+        say(
+            f"the simulator on the same config and seed, {result.sim_duration_s:.1f} s: "
+            f"EDR {result.sim_edr:.3f}"
+        )
     return result
+
+
+def simulated_edr(config: Config, recording: Path, seed: int) -> tuple[float, float]:
+    """(EDR, duration) of ``simulate --algorithm vf-coverage`` on the config the flight
+    flew, the same seed and the recording's window (``flight_window``, over which
+    ``swarmctl analyze --events-model`` draws its events: so the very same events)."""
+    rec = read_recording(recording)
+    _, duration = flight.flight_window(rec)
+    duration = max(duration, config.sim.dt_s)
+    sim_config = config.with_overrides({"sim.duration_s": duration})
+    outcome = simulate(sim_config, "vf-coverage", EventModel.STATIC, [seed])
+    return float(outcome.result.edr[0]), duration
 
 
 def evaluate(

@@ -85,6 +85,9 @@ class RootBeacon(_Message, tag="beacon.1"):
     centre: Vec2
     target: Vec2 | None  # relocation target, None when holding still
     epoch: int  # bumped on every change of root or target, so old beacons lose
+    # coverage mode: when (sender's clock) the network's lattice began to form; its net
+    # opens from there (core.lattice), None: not begun, or not coverage mode
+    lattice_t0: float | None = None
 
 
 class Command(_Message, tag="cmd.1"):
@@ -162,7 +165,7 @@ def _finite(msg: Message) -> bool:
     if isinstance(msg, NodeState):
         values = (msg.t, *msg.pos, *msg.centre, *msg.vel, msg.alt_m, msg.cohesion)
     elif isinstance(msg, RootBeacon):
-        values = (msg.t, *msg.centre, *(msg.target or ()))
+        values = (msg.t, *msg.centre, *(msg.target or ()), msg.lattice_t0 or 0.0)
     elif isinstance(msg, Command):
         values = (msg.t, *(msg.point or ()))
     elif isinstance(msg, Detection):

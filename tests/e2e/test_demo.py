@@ -54,3 +54,41 @@ def test_the_demo_flies_every_phase_and_analyze_agrees(tmp_path):
     analysis = json.loads(again.stdout)
     assert analysis["edr"] == report["edr"]
     assert analysis["delivered_edr"] == report["delivered_edr"]
+
+
+def test_the_coverage_demo_flies_what_the_simulator_computes(tmp_path):
+    """Sim-to-live (SPEC 11): 25 agents (the default: a full 5 x 5 block) fly coverage
+    mode on sitl_mock for 150 s on the field the demo sizes for them; ``swarmctl analyze``
+    of the recording and ``swarmctl simulate`` on the same config, seed and duration agree
+    on the EDR within 0.05, and what the network delivered is within 0.02 of what it saw."""
+    out = tmp_path / "coverage"
+    result = swarmctl(
+        "demo", "--coverage", "--duration", "150", "--out", str(out), "--json", timeout=540
+    )
+    assert result.returncode == 0, result.stderr[-6000:]
+    report = json.loads(result.stdout)
+    names = [p["name"] for p in report["phases"]]
+    assert names == ["takeoff", "form", "monitor", "rtl+land"], names
+    assert all(p["ok"] for p in report["phases"]), report["phases"]
+    analyzed = swarmctl(
+        "analyze", report["files"]["recording"], "--events-model", "static", "--seed", "0",
+        "--json", timeout=120,
+    )  # fmt: skip
+    assert analyzed.returncode == 0, analyzed.stderr
+    live = json.loads(analyzed.stdout)
+    assert (live["edr"], live["delivered_edr"]) == (report["edr"], report["delivered_edr"])
+    assert 145 <= live["duration_s"] <= report["sim_duration_s"] <= 151
+    assert live["drones"] == 25
+    simulated = swarmctl(
+        "simulate", "--config", "configs/live.yaml", "--algorithm", "vf-coverage",
+        "--set", "uav.count=25", "--set", "field.x_size_m=285", "--set", "field.y_size_m=285",
+        "--set", "uav.deploy_square_m=80", "--set", f"sim.duration_s={report['sim_duration_s']!r}",
+        "--set", "agent.formation=coverage", "--seeds", "1", "--json", timeout=120,
+    )  # fmt: skip
+    assert simulated.returncode == 0, simulated.stderr
+    sim = json.loads(simulated.stdout)
+    assert sim["edr"][0] == pytest.approx(report["sim_edr"], abs=1e-12)
+    assert sim["connected_fraction"] >= 0.99
+    assert abs(live["edr"] - sim["edr"][0]) <= 0.05, (live, sim)
+    assert live["edr"] - live["delivered_edr"] <= 0.02, live
+    assert live["edr"] >= 0.9  # and it covers its field

@@ -14,6 +14,7 @@ import asyncio
 import contextlib
 import itertools
 import logging
+import math
 import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
@@ -409,5 +410,44 @@ def test_low_battery_is_announced_on_the_ground():
             s = await until(lambda: fleet.state(2))
             assert Flag.LOW_BATTERY in Flag(s.flags) and Flag.ON_GROUND in Flag(s.flags)
             assert s.battery == pytest.approx(0.1) and s.role is Role.MONITOR
+
+    asyncio.run(main())
+
+
+def test_coverage_mode_opens_the_net_from_the_roots_time_and_keeps_a_reached_target():
+    """``agent.formation: coverage``: the root starts its network's lattice when it begins
+    monitoring and its beacon carries that time; the member takes its site a lattice step
+    out once the net is open, and a relocated root stays on its target (the block is
+    anchored there) instead of clearing it and returning to the field's middle."""
+    from swarmctl.gcs.demo import coverage_config
+
+    config = coverage_config(BASE, 2).with_overrides(
+        {"coverage.spread_hold_s": 0.5, "coverage.spread_rate_m_s": 20.0}  # open in ~2 s
+    )
+    rho, box = config.coverage_spacing(), config.field_box()
+    mid = ((box.x_min + box.x_max) / 2, (box.y_min + box.y_max) / 2)
+
+    async def main() -> None:
+        vehicles = {0: f"fake:home={mid[0]},{mid[1]}", 1: f"fake:home={mid[0] + 10},{mid[1]}"}
+        async with flying(config, vehicles) as fleet:
+            began = time.time()
+            await take_off(fleet, 0, 1)
+            root, member = fleet.agents[0], fleet.agents[1]
+            b = await until(lambda: (b := fleet.ground.beacon(0)) and b.lattice_t0 and b)
+            assert began <= b.lattice_t0 <= time.time()
+            await until(lambda: member.membership.lattice_t0 == b.lattice_t0, why="adopted")
+
+            def gap() -> float:
+                return math.dist(member.centre or (0, 0), root.centre or (0, 0))
+
+            await until(lambda: abs(gap() - rho) < 1.0, 15.0, why=f"a site {rho:g} m out")
+            target = (root.centre[0] - 2.0, root.centre[1])
+            ack = await fleet.send(0, Action.RELOCATE, point=target)
+            assert ack.ok, ack
+            await until(lambda: math.dist(root.centre, target) < 1e-6, 10.0, why="arrived")
+            await asyncio.sleep(3 * config.sim.dt_s)
+            assert math.dist(root.centre, target) < 1e-6  # still there
+            assert fleet.ground.beacon(0).target == target  # the beacon still says where
+            assert abs(gap() - rho) < 2.0
 
     asyncio.run(main())

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+import yaml
 from click.testing import CliRunner
 
 from swarmctl.cli import cli
@@ -77,10 +78,6 @@ def test_simulate_text_and_plot(tmp_path):
         (["--plot", "out.jpg"], "expected a .png"),
         (["--seeds", "0"], "0 is not in the range"),
         (["--algorithm", "teleport"], "Invalid value for '--algorithm'"),
-        (
-            ["--config", str(LIVE_YAML), "--algorithm", "vf-coverage"],
-            "--algorithm vf-coverage: vf-coverage needs a coverage section",
-        ),
     ],
 )
 def test_user_errors_are_one_line_with_exit_code_2(args, needle):
@@ -89,6 +86,23 @@ def test_user_errors_are_one_line_with_exit_code_2(args, needle):
     assert result.exit_code == 2
     assert needle in result.output
     assert "Traceback" not in result.output
+
+
+def test_coverage_mode_without_a_coverage_section_is_a_one_line_error(tmp_path):
+    raw = yaml.safe_load(LIVE_YAML.read_text())
+    del raw["coverage"]
+    bare = tmp_path / "bare.yaml"
+    bare.write_text(yaml.safe_dump(raw))
+    result = CliRunner().invoke(cli, ["simulate", "--config", str(bare), "--algorithm",
+                                      "vf-coverage"])  # fmt: skip
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "--algorithm vf-coverage: vf-coverage needs a coverage section" in result.output
+    result = CliRunner().invoke(cli, ["demo", "--config", str(bare), "--coverage"])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "--coverage: the config has no coverage section" in result.output
+    for bad in ("--duration", "5"), ("--drones", "2"):
+        result = CliRunner().invoke(cli, ["demo", "--coverage", *bad])
+        assert result.exit_code == 2 and "Traceback" not in result.output, result.output
 
 
 def test_simulate_refuses_batches_that_cannot_fit_and_unwritable_plots():

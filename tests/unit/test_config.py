@@ -73,6 +73,18 @@ def write(tmp_path: Path, mutate) -> Path:
             "coverage.link_margin: expected `float` < 1",
         ),
         (lambda r: r["coverage"].pop("spread_rate_m_s"), "coverage.spread_rate_m_s: missing"),
+        (
+            lambda r: r.setdefault("agent", {}).update(formation="hex"),
+            "agent.formation: expected one of",
+        ),
+        (
+            lambda r: (r.setdefault("agent", {}).update(formation="coverage"), r.pop("coverage")),
+            "agent.formation: coverage needs a coverage section",
+        ),
+        (  # paper.yaml's gossip cells (200 m) are narrower than two of its 199 m steps
+            lambda r: r.setdefault("agent", {}).update(formation="coverage"),
+            "gossip.cell_m: must be at least 398 m in coverage mode",
+        ),
     ],
 )
 def test_bad_values_are_named_with_file_and_key(tmp_path, mutate, expected):

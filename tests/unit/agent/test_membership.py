@@ -271,3 +271,30 @@ def test_members_with_the_same_view_elect_the_same_node(rows, data):
     best = max(s.cohesion for s in members)
     w = next(s for s in members if s.id == winner)
     assert w.cohesion >= best - ELECTION_RESOLUTION
+
+
+def test_the_lattice_begins_once_and_its_time_travels_in_the_beacon():
+    """Coverage mode: the root's first monitoring period starts its network's lattice; the
+    beacon carries that time to the members, a split's new root keeps it (its network is
+    already open), and so does a root elected from the members."""
+    root = Membership.start(0, 0, now=0.0)
+    assert root.lattice_age(50.0) == 0.0  # not begun: compact
+    root.begin_lattice(100.0)
+    root.begin_lattice(130.0)  # once only
+    assert root.lattice_t0 == 100.0 and root.lattice_age(130.0) == 30.0
+    b = root.beacon((10.0, 20.0), 130.0, 4)
+    assert b.lattice_t0 == 100.0
+    member = Membership.start(3, 0, now=0.0)
+    member.hear_beacon(b, 130.0)
+    assert member.lattice_t0 == 100.0
+    member.hear_beacon(beacon(0, 0, epoch=2), 131.0)  # a beacon without one keeps it
+    assert member.lattice_t0 == 100.0
+    member.take_channel(3, 140.0)  # split: 3 founds channel 3
+    assert member.is_root and member.lattice_t0 == 100.0
+    member.begin_lattice(140.0)
+    assert member.beacon((0.0, 0.0), 141.0, 1).lattice_t0 == 100.0
+    elected = Membership.start(5, 0, now=0.0)
+    elected.hear_beacon(b, 130.0)
+    assert elected.elect([], 10.0, 140.0) == 5 and elected.is_root
+    elected.begin_lattice(140.0)
+    assert elected.lattice_t0 == 100.0

@@ -4,12 +4,14 @@ and that a drone's own step is bit-for-bit the simulator's row in coverage mode 
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
 
 from swarmctl.core.forces import cohesion_value
 from swarmctl.core.lattice import (
+    is_opening,
     lattice_forces,
     lattice_spacing,
     root_site_targets,
@@ -154,9 +156,32 @@ def test_node_step_equals_the_simulator_row_in_coverage_mode(paper, params, at_s
         rows = np.concatenate([[i], others])
         heard = Heard(s.ids[rows], s.pos[rows], s.centre[rows], s.channel[rows],
                       cohesion[rows], s.alive[rows])  # fmt: skip
-        own = OwnRole(bool(s.is_root[i]), root_centre[i], root_target[i])
+        # the simulator's networks began to form at t = 0: that is the age a root announces
+        own = OwnRole(bool(s.is_root[i]), root_centre[i], root_target[i], lattice_age=sim.t)
         mine = node_step(heard, own, sim.t, params, paper.field_box(), paper.uav.comm_range_m)
         assert np.array_equal(mine.pos, expected.pos[i]), i
         assert np.array_equal(mine.centre, expected.centre[i]), i
         moved += bool(np.linalg.norm(mine.f_formation) > 1e-6)
     assert moved > 0  # sites were still being taken: the comparison exercised the kernel
+
+
+def test_a_drone_takes_the_age_of_its_network_from_its_root_not_from_the_clock(live_coverage):
+    """An agent's clock is the fleet's wall clock: how far its net has opened is the age its
+    root announces. Young, the net is compact and nobody circles; old, it is open."""
+    params, box = live_coverage.flown_params(), live_coverage.field_box()
+    mid = ((box.x_min + box.x_max) / 2, (box.y_min + box.y_max) / 2)
+    # row 0: a member 20 m east of its root (row 1), one compact step
+    centres = np.array([(mid[0] + 20.0, mid[1]), mid])
+    heard = Heard(np.array([1, 0]), centres.copy(), centres, np.zeros(2, dtype=np.int64),
+                  np.array([39.0, 40.0]), np.ones(2, bool))  # fmt: skip
+    wall_clock, r_comm = 1.8e9, live_coverage.uav.comm_range_m
+    young, old = (
+        node_step(heard, OwnRole(False, mid, None, age), wall_clock, params, box, r_comm)
+        for age in (0.0, math.inf)
+    )
+    assert is_opening(params, 0.0) and not is_opening(params, math.inf)
+    assert np.allclose(young.f_circle, 0.0) and np.linalg.norm(old.f_circle) > 0.0
+    # compact, it sits on its site already; open, its site is a lattice step out (57 m)
+    assert np.linalg.norm(young.f_formation) < 1e-6
+    assert old.f_formation[0] / params.eta_a == pytest.approx(params.rho - 20.0)
+    assert old.f_formation[1] == pytest.approx(0.0)

@@ -98,3 +98,10 @@ msgpack_values = st.recursive(
 )
 def test_well_formed_msgpack_with_wrong_contents_never_raises(tag, fields):
     decode(msgspec.msgpack.encode([tag, *fields]))
+
+
+def test_a_beacon_carries_its_lattice_time_and_a_non_finite_one_is_dropped():
+    b = RootBeacon(0, 0, 1234.0, 3, (700.0, 700.0), None, 1, lattice_t0=1200.0)
+    assert decode(encode(b)) == b
+    assert decode(encode(RootBeacon(0, 0, 1234.0, 3, (700.0, 700.0), None, 1))).lattice_t0 is None
+    assert decode(encode(msgspec.structs.replace(b, lattice_t0=math.nan))) is None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 
+import msgspec
 import pytest
 
 from swarmctl.sim import experiment
@@ -42,5 +43,6 @@ def test_experiment_csv_and_worker_independence(paper, small_sweeps, tmp_path):
 
 def test_figures_plot_coverage_mode_only_where_the_config_has_it(paper, live):
     assert plotted(paper) == ["vf", "vf-coverage", "virfid", "rw", "rw-correlated"]
-    assert "vf-coverage" not in plotted(live)  # configs/live.yaml has no coverage section
-    assert {j.algorithm for j in plan([11], live)} == set(plotted(live))
+    bare = msgspec.structs.replace(live, coverage=None)
+    assert "vf-coverage" not in plotted(bare)
+    assert {j.algorithm for j in plan([11], bare)} == set(plotted(bare))
