@@ -50,7 +50,7 @@ coverage:                    # SPEC 11: `agent.formation: coverage` (docs/tuning
   eta_site: 1.0              # pull toward the drone's site, per metre: arrives exactly, no creep
   spread_from_m: 20          # the fleet takes off from a 20 m grid (LocalFleet): the net forms that
   spread_hold_s: 5           # compact for 5 s after its root starts monitoring (its beacon says when),
-  spread_rate_m_s: 3         # then opens at 3 m/s, to 57 m in 17 s
+  spread_rate_m_s: 3         # then opens at 3 m/s: open 17 s after the root began
 
 events:
   count: 100                 # Table 1

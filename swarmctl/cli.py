@@ -361,8 +361,9 @@ def launch(
 @click.option(
     "--coverage",
     is_flag=True,
-    help="Fly coverage mode (agent.formation: coverage) on a field sized for the fleet: "
-    "take off, record the monitoring, land; then its EDR beside the simulator's.",
+    help="Fly coverage mode (agent.formation: coverage) on a field sized for the fleet "
+    "(it sets uav.count, the field and uav.deploy_square_m): take off, record the "
+    "monitoring, land; then its EDR beside the simulator's.",
 )
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("demo-out"))
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
@@ -375,18 +376,23 @@ def demo(drones, duration, coverage, out, seed, as_json, config_path, overrides)
     import asyncio
     import logging
 
-    from swarmctl.gcs.demo import run_demo
+    from swarmctl.config import ConfigError
+    from swarmctl.gcs.demo import coverage_config, run_demo
     from swarmctl.logs import setup_logging
 
     config = load(config_path, overrides, live=True)
-    if coverage and config.coverage is None:
-        raise UserError("--coverage: the config has no coverage section")
-    if duration is None:
-        duration = 180.0 if coverage else 20.0
-    if drones is None:
-        drones = 25 if coverage else 20
-    if coverage and duration < 10 * config.sim.dt_s:
-        raise UserError(f"--duration {duration:g}: coverage mode records at least 10 periods")
+    duration = duration if duration is not None else 180.0 if coverage else 20.0
+    drones = drones if drones is not None else 25 if coverage else 20
+    if coverage:
+        if duration < 10 * config.sim.dt_s:
+            raise UserError(f"--duration {duration:g}: must be at least {10 * config.sim.dt_s:g} s"
+                            " with --coverage (10 periods)")  # fmt: skip
+        try:
+            config = coverage_config(config, drones)
+        except (ConfigError, ValueError) as err:
+            raise UserError(f"--coverage: {err}") from None
+    elif config.agent.formation == "coverage":
+        raise UserError("agent.formation: coverage: fly it with swarmctl demo --coverage")
     _prepare_output(out / "flight.jsonl", "--out")
     setup_logging(level=logging.WARNING)
 

@@ -40,18 +40,22 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def mock_origin(config: Config, shift_m: float = 0.0) -> tuple[float, float, float]:
+def mock_origin(
+    config: Config, shift_m: tuple[float, float] = (0.0, 0.0)
+) -> tuple[float, float, float]:
     """Where the mock fleet's first home goes: the centre of the field (geodetic), moved
-    ``shift_m`` south and west."""
+    ``shift_m`` (west, south)."""
     assert config.fleet is not None
     box = config.field_box()
-    centre = ((box.x_min + box.x_max) / 2 - shift_m, (box.y_min + box.y_max) / 2 - shift_m)
+    centre = ((box.x_min + box.x_max) / 2 - shift_m[0], (box.y_min + box.y_max) / 2 - shift_m[1])
     return enu_to_geodetic(*centre, 0.0, config.fleet.geo_origin)
 
 
-def grid_extent(count: int, spacing_m: float) -> float:
-    """How far the mock fleet's grid of ``count`` homes reaches along each axis (m)."""
-    return (math.ceil(math.sqrt(count)) - 1) * spacing_m
+def grid_extent(count: int, spacing_m: float) -> tuple[float, float]:
+    """How far the mock fleet's grid of ``count`` homes reaches east and north (m): rows
+    of ``ceil(sqrt(count))`` homes, as ``sitl_mock.fleet.home_offsets`` lays them."""
+    cols = math.ceil(math.sqrt(count))
+    return (cols - 1) * spacing_m, (math.ceil(count / cols) - 1) * spacing_m
 
 
 @dataclass
@@ -93,8 +97,8 @@ class LocalFleet:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         router_conf, _ = router_config([self.endpoint])
         self._router = await asyncio.wait_for(asyncio.to_thread(zenoh.open, router_conf), 15)
-        shift = grid_extent(self.count, self.spacing_m) / 2 if self.centred else 0.0
-        origin = mock_origin(self.config, shift)
+        east, north = grid_extent(self.count, self.spacing_m) if self.centred else (0.0, 0.0)
+        origin = mock_origin(self.config, (east / 2, north / 2))
         mock_config = FleetConfig(self.count, self.personality, origin, spacing_m=self.spacing_m)
         self.mock = FleetThread(MockServer(mock_config, base_port=0))
         self.mock.start()

@@ -45,9 +45,11 @@ class Membership:
     root_target: Vec2 | None = None
     root_heard_at: float = -math.inf  # last fresh beacon of the channel
     joined_at: float = 0.0  # when this node took its channel (the root-loss grace)
-    # coverage mode: when its network's lattice began to form (the root's beacon says);
-    # kept through a split (the new network is already open) and an election
+    # coverage mode: when its network's lattice began to form, on this node's clock (the
+    # root's beacon says how long ago); kept through a split (the new network is already
+    # open) and an election, forgotten on the ground (a new flight forms a new net)
     lattice_t0: float | None = None
+    anchored: bool = False  # coverage mode: an elected root takes over the block's target
     elections: int = 0
 
     @classmethod
@@ -73,6 +75,10 @@ class Membership:
         already has (a split's or an elected root keeps the network's)."""
         if self.lattice_t0 is None:
             self.lattice_t0 = now
+
+    def forget_lattice(self) -> None:
+        """On the ground: the next flight's network forms afresh."""
+        self.lattice_t0 = None
 
     def lattice_age(self, now: float) -> float:
         """Seconds since its network's lattice began to form (0: not yet)."""
@@ -113,8 +119,10 @@ class Membership:
             self.is_root, self.target = False, None  # a better claim: follow it
         self.root_id, self.epoch = beacon.root, beacon.epoch
         self.root_centre, self.root_target = beacon.centre, beacon.target
-        if beacon.lattice_t0 is not None:
-            self.lattice_t0 = beacon.lattice_t0
+        if beacon.lattice_t0 is not None:  # its age by the root's clock, then on mine
+            since = heard_at - (beacon.t - beacon.lattice_t0)
+            if self.lattice_t0 is None or since < self.lattice_t0:
+                self.lattice_t0 = since  # the earliest: a restarted root does not re-open it
         self.root_heard_at = max(self.root_heard_at, heard_at)
 
     def hear_root_state(self, heard: Sequence[NodeState], now: float) -> None:
@@ -151,8 +159,9 @@ class Membership:
         winner = elect_root(ids, values, np.ones(ids.size, dtype=np.bool_))
         self.elections += 1
         self.epoch += 1
-        if winner == self.node_id:
-            self.is_root, self.root_id, self.target = True, self.node_id, None
+        if winner == self.node_id:  # coverage: the block stays where its root had it
+            target = self.root_target if self.anchored else None
+            self.is_root, self.root_id, self.target = True, self.node_id, target
         else:  # give the winner a root_timeout to be heard before electing again
             self.root_id = winner
         self.root_heard_at = now

@@ -70,6 +70,7 @@ class Agent:
         self.rules = Rules(node_id, self.settings, config.fleet.size if config.fleet else None)
         self.state: AgentState = core.initial(clock(), mono())
         self.membership = Membership.start(node_id, config.uav.root_id, clock())
+        self.membership.anchored = self.params.square
         self.centre: Vec2 | None = None
         self.cohesion = 0.0
         self.hold_on_exit = True  # run_agent holds an airborne drone when the agent ends
@@ -200,6 +201,8 @@ class Agent:
         now, m = self._clock(), self.membership
         heard = self.hear(now)
         tel = self.telemetry()
+        if tel is not None and tel.landed is LandedState.ON_GROUND:
+            m.forget_lattice()
         if tel is None or self.phase not in VF_PHASES:
             self._vf_velocity = (0.0, 0.0)
             return

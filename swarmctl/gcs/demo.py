@@ -259,7 +259,9 @@ async def fly_coverage(mission: Mission, drones: int, window_s: float) -> None:
         mission.record()
         ok = await mission.until(lambda v: formed(v, 0, rho, drones), window_s)
         took = time.monotonic() - mission.recording_since
-        return ok, f"channel 0: square lattice at rho {rho:g} m after {took:.0f} s"
+        if not ok:
+            return False, f"channel 0: no square lattice at rho {rho:g} m within {took:.0f} s"
+        return True, f"channel 0: square lattice at rho {rho:g} m after {took:.0f} s"
 
     async def monitor():
         left = mission.recording_since + window_s - time.monotonic()
@@ -288,12 +290,12 @@ def coverage_config(config: Config, drones: int) -> Config:
     (the block centres on its root in the middle), and the simulator's deployment square
     as wide as the mock fleet's grid of homes (centred on the field's centre)."""
     if config.coverage is None:
-        raise ValueError("--coverage: the config has no coverage section")
+        raise ValueError("the config has no coverage section")
     rho = (1.0 - config.coverage.link_margin) * config.uav.comm_range_m
     side = math.ceil(math.sqrt(drones))
     side += 1 - side % 2
     field = side * rho
-    grid = grid_extent(drones, LocalFleet.spacing_m)
+    grid = max(grid_extent(drones, LocalFleet.spacing_m))
     return config.with_overrides({
         "agent.formation": "coverage", "uav.count": drones, "field.x_size_m": field,
         "field.y_size_m": field, "uav.deploy_square_m": min(grid, field),
@@ -310,15 +312,16 @@ async def run_demo(
     coverage: bool = False,
 ) -> DemoResult:
     """The scripted mission (``fly``), or with ``coverage`` the coverage-mode flight
-    (``fly_coverage``: ``dwell_s`` is then its recorded window), then the EDR."""
+    (``fly_coverage`` on ``coverage_config``'s config; ``dwell_s`` is then its recorded
+    window), then the EDR."""
     out.mkdir(parents=True, exist_ok=True)
     recording = out / "flight.jsonl"
     if recording.exists():
         recording.unlink()  # a demo writes its own folder afresh
     # low layers and a low RTL altitude keep the demo short; a real fleet sets its own
     config = config.with_overrides({"agent.altitude_m": 10.0, "agent.layer_step_m": 2.0})
-    if coverage:
-        config = coverage_config(config, drones)
+    if coverage and config.agent.formation != "coverage":
+        raise ValueError("coverage: pass the config coverage_config gives")
     rtl_alt = config.agent.layer_altitude(config.agent.layers - 1) + 5.0
     params = {"RTL_RETURN_ALT": rtl_alt}
     station_warm_up(config.uav.comm_range_m)  # agents warm up theirs in LocalFleet

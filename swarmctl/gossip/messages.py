@@ -165,7 +165,10 @@ def _finite(msg: Message) -> bool:
     if isinstance(msg, NodeState):
         values = (msg.t, *msg.pos, *msg.centre, *msg.vel, msg.alt_m, msg.cohesion)
     elif isinstance(msg, RootBeacon):
-        values = (msg.t, *msg.centre, *(msg.target or ()), msg.lattice_t0 or 0.0)
+        lattice = () if msg.lattice_t0 is None else (msg.lattice_t0,)
+        if lattice and not msg.lattice_t0 <= msg.t:
+            return False  # a lattice begun after its own beacon was sent: no information
+        values = (msg.t, *msg.centre, *(msg.target or ()), *lattice)
     elif isinstance(msg, Command):
         values = (msg.t, *(msg.point or ()))
     elif isinstance(msg, Detection):

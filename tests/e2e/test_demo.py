@@ -11,6 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from swarmctl.config import load_config
+from swarmctl.gcs.demo import coverage_config
+
 pytestmark = pytest.mark.timeout(600)
 REPO = Path(__file__).resolve().parents[2]
 
@@ -79,11 +82,17 @@ def test_the_coverage_demo_flies_what_the_simulator_computes(tmp_path):
     assert (live["edr"], live["delivered_edr"]) == (report["edr"], report["delivered_edr"])
     assert 145 <= live["duration_s"] <= report["sim_duration_s"] <= 151
     assert live["drones"] == 25
+    flown = coverage_config(load_config(REPO / "configs" / "live.yaml"), 25)
+    assert flown.field.x_size_m == 285.0  # 5 x 5 sites at 57 m
+    sets = {
+        "uav.count": 25, "agent.formation": "coverage", "field.x_size_m": flown.field.x_size_m,
+        "field.y_size_m": flown.field.y_size_m, "uav.deploy_square_m": flown.uav.deploy_square_m,
+        "sim.duration_s": report["sim_duration_s"],
+    }  # fmt: skip
+    overrides = [a for k, v in sets.items() for a in ("--set", f"{k}={v!r}")]  # exact floats
     simulated = swarmctl(
-        "simulate", "--config", "configs/live.yaml", "--algorithm", "vf-coverage",
-        "--set", "uav.count=25", "--set", "field.x_size_m=285", "--set", "field.y_size_m=285",
-        "--set", "uav.deploy_square_m=80", "--set", f"sim.duration_s={report['sim_duration_s']!r}",
-        "--set", "agent.formation=coverage", "--seeds", "1", "--json", timeout=120,
+        "simulate", "--config", "configs/live.yaml", "--algorithm", "vf-coverage", "--seeds", "1",
+        *overrides, "--json", timeout=120,
     )  # fmt: skip
     assert simulated.returncode == 0, simulated.stderr
     sim = json.loads(simulated.stdout)

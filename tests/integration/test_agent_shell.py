@@ -435,7 +435,9 @@ def test_coverage_mode_opens_the_net_from_the_roots_time_and_keeps_a_reached_tar
             root, member = fleet.agents[0], fleet.agents[1]
             b = await until(lambda: (b := fleet.ground.beacon(0)) and b.lattice_t0 and b)
             assert began <= b.lattice_t0 <= time.time()
-            await until(lambda: member.membership.lattice_t0 == b.lattice_t0, why="adopted")
+            # on its own clock (here the same one), less the beacon's delivery delay
+            await until(lambda: member.membership.lattice_t0 is not None, why="adopted")
+            assert abs(member.membership.lattice_t0 - b.lattice_t0) < 0.5
 
             def gap() -> float:
                 return math.dist(member.centre or (0, 0), root.centre or (0, 0))

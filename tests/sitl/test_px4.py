@@ -73,9 +73,11 @@ def test_a_killed_agent_leaves_a_hovering_drone(fleet):
     last = statistics.median(s.rel_alt_m for s in later if s.t > later[-1].t - 2.0)
     assert abs(last - first) < 1.5, (first, last)
     # and no longer flying its last setpoint (5 m/s): PX4's Hold keeps creeping back to
-    # its hold point at up to ~0.55 m/s for a while (seen 8-14 s after the kill in CI)
+    # its hold point for a while, 8-14 s after the kill, at 0.55 m/s in one CI run and at
+    # 0.61-0.71 m/s (median 0.66) in another; a drone still flying its setpoint would
+    # show 5 m/s
     speeds = [s.speed_h for s in later]
-    assert statistics.median(speeds) < 0.6 and max(speeds) < 1.0, speeds[-10:]
+    assert statistics.median(speeds) < 1.0 and max(speeds) < 1.5, speeds[-10:]
 
 
 def test_a_restarted_agent_rejoins(fleet):

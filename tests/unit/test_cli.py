@@ -100,9 +100,27 @@ def test_coverage_mode_without_a_coverage_section_is_a_one_line_error(tmp_path):
     result = CliRunner().invoke(cli, ["demo", "--config", str(bare), "--coverage"])
     assert result.exit_code == 2 and "Traceback" not in result.output
     assert "--coverage: the config has no coverage section" in result.output
-    for bad in ("--duration", "5"), ("--drones", "2"):
-        result = CliRunner().invoke(cli, ["demo", "--coverage", *bad])
-        assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--coverage", "--duration", "5"], "--duration 5: must be at least 10 s with --coverage"),
+        (
+            ["--coverage", "--set", "gossip.cell_m=60"],
+            "--coverage: <overrides>: gossip.cell_m: must be at least 114 m in coverage mode",
+        ),
+        (
+            ["--set", "agent.formation=coverage"],
+            "agent.formation: coverage: fly it with swarmctl demo --coverage",
+        ),
+    ],
+)
+def test_demo_refuses_what_it_cannot_fly_before_it_starts(tmp_path, args, needle):
+    result = CliRunner().invoke(cli, ["demo", "--out", str(tmp_path / "out"), *args])
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert needle in result.output and "\n" not in result.output.strip()
+    assert not (tmp_path / "out").exists()  # refused before anything was made
 
 
 def test_simulate_refuses_batches_that_cannot_fit_and_unwritable_plots():

@@ -298,3 +298,28 @@ def test_the_lattice_begins_once_and_its_time_travels_in_the_beacon():
     assert elected.elect([], 10.0, 140.0) == 5 and elected.is_root
     elected.begin_lattice(140.0)
     assert elected.lattice_t0 == 100.0
+
+
+def test_the_lattice_time_is_taken_on_my_clock_the_earliest_kept_and_forgotten_on_the_ground():
+    """A member's clock may be off the root's: the beacon says how long ago the lattice
+    began (its t minus its lattice_t0, both the root's), which the member puts on its own
+    clock. A restarted root's later start does not re-open a net already open, and a
+    landed drone forgets it: its next flight forms a new net."""
+    member = Membership.start(3, 0, now=0.0)
+    b = RootBeacon(0, 0, 130.0, 4, (10.0, 20.0), None, 1, 100.0)  # begun 30 s ago
+    member.hear_beacon(b, 1130.0)  # my clock runs 1000 s ahead of the root's
+    assert member.lattice_t0 == 1100.0 and member.lattice_age(1140.0) == 40.0
+    restarted = RootBeacon(0, 0, 150.0, 5, (10.0, 20.0), None, 1, 149.0)
+    member.hear_beacon(restarted, 1150.0)
+    assert member.lattice_t0 == 1100.0
+    member.forget_lattice()
+    assert member.lattice_t0 is None and member.lattice_age(2000.0) == 0.0
+
+
+def test_an_elected_root_keeps_the_blocks_target_in_coverage_mode_only():
+    for anchored, expected in ((True, (400.0, 410.0)), (False, None)):
+        m = Membership.start(3, 0, now=0.0)
+        m.anchored = anchored
+        m.hear_beacon(beacon(0, 0, epoch=2, target=(400.0, 410.0)), 1.0)
+        assert m.elect([], my_cohesion=10.0, now=10.0) == 3
+        assert m.is_root and m.target == expected

@@ -104,4 +104,5 @@ def test_a_beacon_carries_its_lattice_time_and_a_non_finite_one_is_dropped():
     b = RootBeacon(0, 0, 1234.0, 3, (700.0, 700.0), None, 1, lattice_t0=1200.0)
     assert decode(encode(b)) == b
     assert decode(encode(RootBeacon(0, 0, 1234.0, 3, (700.0, 700.0), None, 1))).lattice_t0 is None
-    assert decode(encode(msgspec.structs.replace(b, lattice_t0=math.nan))) is None
+    for bad in (math.nan, math.inf, -math.inf, 1235.0):  # the last: begun after it was sent
+        assert decode(encode(msgspec.structs.replace(b, lattice_t0=bad))) is None, bad
