@@ -400,7 +400,7 @@ def demo(drones, duration, coverage, out, seed, as_json, config_path, overrides)
         click.echo(line, err=as_json)
 
     try:
-        result = asyncio.run(run_demo(config, drones, duration, out, seed, say, coverage))
+        result = asyncio.run(run_demo(config, drones, duration, out, seed, say))
     except KeyboardInterrupt:
         click.echo("interrupted: everything stopped", err=True)
         sys.exit(130)

@@ -274,12 +274,16 @@ class Config(_Section):
         """The constants agents fly by: ``agent.formation``'s (the paper's VF or coverage)."""
         return self.vf_params(coverage=self.agent.formation == "coverage")
 
+    def coverage_link_spacing(self) -> float:
+        """(1 - ``coverage.link_margin``) R_comm: the spacing every axis link holds at."""
+        assert self.coverage is not None
+        return (1.0 - self.coverage.link_margin) * self.uav.comm_range_m
+
     def coverage_spacing(self) -> float:
         """Coverage mode's lattice spacing: (1 - margin) R_comm, unless the fleet fills a
         larger block of the field (odd sites per side, as the block is centred on its
         root in the middle): then the spacing at which it does, so no drone is spare."""
-        assert self.coverage is not None
-        rho = (1.0 - self.coverage.link_margin) * self.uav.comm_range_m
+        rho = self.coverage_link_spacing()
         half = min(self.field.x_size_m, self.field.y_size_m) / 2 - self.coverage.orbit_radius_m
         side = math.isqrt(self.uav.count)
         side -= 1 - side % 2  # the largest odd number of sites per side the fleet fills

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
 import secrets
 import socket
 import tempfile
@@ -18,9 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgspec
+import numpy as np
 import zenoh
 
-from sitl_mock.fleet import FleetConfig, SimVehicle
+from sitl_mock.fleet import FleetConfig, SimVehicle, home_offsets
 from sitl_mock.modes import Personality
 from sitl_mock.server import FleetThread, MockServer
 from swarmctl.agent.launch import ZenohOptions, run_agent, start_agents
@@ -52,10 +52,11 @@ def mock_origin(
 
 
 def grid_extent(count: int, spacing_m: float) -> tuple[float, float]:
-    """How far the mock fleet's grid of ``count`` homes reaches east and north (m): rows
-    of ``ceil(sqrt(count))`` homes, as ``sitl_mock.fleet.home_offsets`` lays them."""
-    cols = math.ceil(math.sqrt(count))
-    return (cols - 1) * spacing_m, (math.ceil(count / cols) - 1) * spacing_m
+    """How far the mock fleet's grid of ``count`` homes reaches east and north (m), as
+    ``sitl_mock.fleet.home_offsets`` lays them."""
+    layout = FleetConfig(count, Personality.PX4, (0.0, 0.0, 0.0), spacing_m=spacing_m)
+    north, east = home_offsets(layout, np.random.default_rng(0)).max(axis=0)
+    return float(east), float(north)
 
 
 @dataclass

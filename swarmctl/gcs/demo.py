@@ -291,7 +291,7 @@ def coverage_config(config: Config, drones: int) -> Config:
     as wide as the mock fleet's grid of homes (centred on the field's centre)."""
     if config.coverage is None:
         raise ValueError("the config has no coverage section")
-    rho = (1.0 - config.coverage.link_margin) * config.uav.comm_range_m
+    rho = config.coverage_link_spacing()
     side = math.ceil(math.sqrt(drones))
     side += 1 - side % 2
     field = side * rho
@@ -309,19 +309,17 @@ async def run_demo(
     out: Path,
     seed: int,
     say: Callable[[str], None],
-    coverage: bool = False,
 ) -> DemoResult:
-    """The scripted mission (``fly``), or with ``coverage`` the coverage-mode flight
-    (``fly_coverage`` on ``coverage_config``'s config; ``dwell_s`` is then its recorded
-    window), then the EDR."""
+    """The scripted mission (``fly``), or on a config flying coverage mode (from
+    ``coverage_config``) the coverage-mode flight (``fly_coverage``; ``dwell_s`` is then
+    its recorded window), then the EDR."""
     out.mkdir(parents=True, exist_ok=True)
     recording = out / "flight.jsonl"
     if recording.exists():
         recording.unlink()  # a demo writes its own folder afresh
     # low layers and a low RTL altitude keep the demo short; a real fleet sets its own
     config = config.with_overrides({"agent.altitude_m": 10.0, "agent.layer_step_m": 2.0})
-    if coverage and config.agent.formation != "coverage":
-        raise ValueError("coverage: pass the config coverage_config gives")
+    coverage = config.agent.formation == "coverage"
     rtl_alt = config.agent.layer_altitude(config.agent.layers - 1) + 5.0
     params = {"RTL_RETURN_ALT": rtl_alt}
     station_warm_up(config.uav.comm_range_m)  # agents warm up theirs in LocalFleet
