@@ -23,7 +23,7 @@ import numpy as np
 
 from swarmctl.config import load_config
 from swarmctl.core.events import EventModel
-from swarmctl.sim.experiment import FIGURES, plan
+from swarmctl.sim.experiment import FIGURES, STUDIES, figure_study
 from swarmctl.sim.runner import Simulation, simulate
 
 REPO = Path(__file__).resolve().parents[1]
@@ -89,7 +89,8 @@ def experiment() -> None:
             stderr=subprocess.DEVNULL,
         )
         wall = time.perf_counter() - t
-    points = len(plan(sorted(FIGURES), PAPER))
+    studies = [figure_study(f, PAPER, 20, REPO / STUDIES) for f in sorted(FIGURES)]
+    points = sum(len(s.run_keys()) for s in studies) // 20
     print(
         f"`swarmctl experiment --figure all --seeds 20` ({points} points x 20 seeds, default "
         f"workers): **{wall:.1f} s** wall, process start and compile included."

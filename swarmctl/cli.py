@@ -14,7 +14,6 @@ from pathlib import Path
 import click
 
 from swarmctl.cli_common import UserError, load
-from swarmctl.config import ConfigError
 from swarmctl.core.events import EventModel
 from swarmctl.sim.algorithms import ALGORITHMS, unusable
 
@@ -145,6 +144,21 @@ def simulate(
         click.echo(f"plot: {plot}")
 
 
+workers_option = click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Local worker processes [default: number of cores, at most 4].",
+)
+cluster_option = click.option(
+    "--cluster",
+    default=None,
+    metavar="ADDRESS",
+    help="Run the tasks on a Dask cluster: a scheduler address (tcp://host:port), or "
+    "local:K for a K-worker LocalCluster on loopback [default: local processes].",
+)
+
+
 @cli.command()
 @config_option
 @click.option(
@@ -160,59 +174,143 @@ def simulate(
     "out_dir",
     type=click.Path(file_okay=False, path_type=Path),
     required=True,
-    help="Folder for figN.csv and figN.png.",
+    help="Folder for figN.csv and figN.png (and each figure's study in figN/).",
 )
 @click.option(
-    "--workers",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Worker processes [default: number of cores, at most 4].",
+    "--studies",
+    "studies_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("configs/studies"),
+    show_default=True,
+    help="Folder of the figures' studies, fig11.yaml ... fig13.yaml.",
 )
+@workers_option
+@cluster_option
 @set_option
 def experiment(
     config_path: Path,
     figure: str,
     seeds: int,
     out_dir: Path,
+    studies_dir: Path,
     workers: int | None,
+    cluster: str | None,
     overrides: tuple[str, ...],
 ) -> None:
     """Reproduce Figs. 11-13: EDR vs UAV count, speed and event duration."""
-    from tqdm import tqdm
-
-    from swarmctl.sim.experiment import FIGURES, default_workers, plan, run_experiment, write_csv
-    from swarmctl.sim.plot import plot_figure
-    from swarmctl.sim.runner import TooLarge, check_size
+    from swarmctl.sim.experiment import FIGURES, figure_rows, figure_study, write_csv
+    from swarmctl.sim.study import StudyError
 
     config = load(config_path, overrides)
     figures = sorted(FIGURES) if figure == "all" else [int(figure)]
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UserError(f"--out {out_dir}: cannot create it ({err.strerror})") from None
-    seed_list = [config.seed + k for k in range(seeds)]
-    for job in plan(figures, config):  # every sweep point must be a valid config before any runs
+    try:  # every point of every figure must be a valid config before any runs
+        studies = [figure_study(f, config, seeds, studies_dir) for f in figures]
+    except StudyError as err:
+        raise UserError(str(err)) from None
+    dirs = [out_dir / f"fig{f}" for f in figures]
+    done = _run_studies(studies, dirs, workers, cluster, fresh=True)
+    for fig, (study, summary) in zip(figures, done, strict=True):
         try:
-            check_size(config.with_overrides({job.key: job.x}), seeds)
-        except ConfigError as err:
-            raise UserError(
-                f"figure {job.figure}, {job.key} = {job.x:g}: {str(err).split(': ', 1)[1]}"
-            ) from None
-        except TooLarge as err:
-            raise UserError(f"figure {job.figure}, {job.key} = {job.x:g}: {err}") from None
-    total = len(plan(figures, config))
-    with tqdm(total=total, desc="sweep points", unit="pt", file=sys.stderr) as bar:
-        points = run_experiment(
-            config, figures, seed_list, workers or default_workers(), lambda _p: bar.update()
-        )
-    for fig in figures:
-        mine = [p for p in points if p.job.figure == fig]
-        try:
-            write_csv(mine, out_dir / f"fig{fig}.csv")
-            plot_figure(mine, fig, out_dir / f"fig{fig}.png")
+            write_csv(figure_rows(fig, study, summary), out_dir / f"fig{fig}.csv")
+            _plot(study, summary, out_dir / f"fig{fig}.png")
         except OSError as err:
             raise UserError(f"--out {out_dir}: cannot write ({err.strerror or err})") from None
         click.echo(f"figure {fig}: {out_dir / f'fig{fig}.csv'}, {out_dir / f'fig{fig}.png'}")
+
+
+@cli.command()
+@click.argument("study_path", metavar="STUDY.yaml", type=click.Path(path_type=Path))
+@click.option("--seeds", type=click.IntRange(min=1), default=None,
+              help="Seeds per point (the config's seed and the next ones) [default: the "
+              "study's].")  # fmt: skip
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Folder for runs.csv, summary.csv and the plot [default: sweeps/<study name>].",
+)
+@click.option("--resume", is_flag=True, help="Finish the study the --out folder holds.")
+@workers_option
+@cluster_option
+def sweep(
+    study_path: Path,
+    seeds: int | None,
+    out_dir: Path | None,
+    resume: bool,
+    workers: int | None,
+    cluster: str | None,
+) -> None:
+    """Run a parameter study: every point x algorithm x event model x seed.
+
+    Writes runs.csv (one row per point and seed, kept as tasks finish), summary.csv
+    (mean and 95% interval per point) and <study>.png (the metric against each sweep's
+    key). An interrupted study keeps what it finished: run it again with --resume.
+    """
+    from swarmctl.sim.study import StudyError, load_study
+
+    try:
+        study = load_study(study_path, seeds=seeds)
+    except StudyError as err:
+        raise UserError(str(err)) from None
+    out_dir = out_dir or Path("sweeps") / study.name
+    ((study, summary),) = _run_studies([study], [out_dir], workers, cluster, resume=resume)
+    plot = out_dir / f"{study.name}.png"
+    try:
+        _plot(study, summary, plot)
+    except OSError as err:
+        raise UserError(f"--out {out_dir}: cannot write ({err.strerror or err})") from None
+    points = sum(len(s.points) for s in study.sweeps)
+    click.echo(
+        f"{study.name}: {points} points x {len(study.algorithms)} algorithms x "
+        f"{len(study.events)} event models x {len(study.seeds)} seeds; "
+        f"{out_dir / 'runs.csv'}, {out_dir / 'summary.csv'}, {plot}"
+    )
+
+
+def _plot(study, summary, path: Path) -> None:
+    from swarmctl.sim.plot import plot_study
+
+    plot_study(study, summary, path)
+
+
+def _run_studies(studies, out_dirs, workers, cluster, resume=False, fresh=False):
+    """Run each study into its folder on one runner: [(study, summary), ...].
+
+    Ctrl-C stops at once and says what was kept; errors are one line."""
+    from tqdm import tqdm
+
+    from swarmctl.sim.experiment import default_workers
+    from swarmctl.sim.study import StudyError
+    from swarmctl.sim.sweep import open_runner, run_study
+
+    total = sum(len(s.run_keys()) for s in studies)
+    results = []
+    with tqdm(total=total, desc="runs", unit="run", file=sys.stderr) as bar:
+        try:
+            with open_runner(cluster, workers or default_workers()) as run:
+                for out_dir in out_dirs:  # once the runner is there: nothing made before
+                    try:
+                        out_dir.mkdir(parents=True, exist_ok=True)
+                    except OSError as err:
+                        raise UserError(
+                            f"--out {out_dir}: cannot create it ({err.strerror})"
+                        ) from None
+                for study, out_dir in zip(studies, out_dirs, strict=True):
+                    summary = run_study(study, out_dir, run, resume, fresh, bar.update)
+                    results.append((study, summary))
+        except StudyError as err:
+            raise UserError(str(err)) from None
+        except OSError as err:
+            raise UserError(f"cannot write the study's files ({err})") from None
+        except KeyboardInterrupt:
+            bar.close()
+            raise UserError(
+                f"interrupted: {bar.n} of {total} runs kept in "
+                f"{', '.join(str(d / 'runs.csv') for d in out_dirs)}"
+                + ("" if fresh else "; --resume runs the rest")
+            ) from None
+    return results
 
 
 @cli.command()

@@ -390,13 +390,12 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
-def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
-    """Read, override and validate a config file; any problem raises one ConfigError."""
-    path = Path(path)
+def read_yaml_mapping(path: Path, what: str) -> dict[str, Any]:
+    """A YAML file's top-level mapping (keys given twice refused); one ConfigError else."""
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as err:
-        raise ConfigError(f"{path}: cannot read config ({err.strerror})") from None
+        raise ConfigError(f"{path}: cannot read {what} ({err.strerror})") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not UTF-8 text") from None
     try:
@@ -410,6 +409,13 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
         ) from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: top level must be a mapping of sections")
+    return raw
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
+    """Read, override and validate a config file; any problem raises one ConfigError."""
+    path = Path(path)
+    raw = read_yaml_mapping(path, "config")
     for key, value in (overrides or {}).items():
         _set_dotted(raw, key, value)
     source = f"{path} (with --set)" if overrides else str(path)

@@ -12,8 +12,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Circle, Rectangle
 
-from swarmctl.sim.experiment import ALGORITHMS_PLOTTED, FIGURES, SWEEPS, Point
 from swarmctl.sim.runner import Outcome
+from swarmctl.sim.study import Study
+from swarmctl.sim.sweep import Summary
 
 _STYLE = {
     "vf": dict(color="tab:blue", marker="o"),
@@ -22,6 +23,7 @@ _STYLE = {
     "rw": dict(color="tab:green", marker="^"),
     "rw-correlated": dict(color="tab:gray", marker="v", linestyle="--"),
 }
+_LINES = ("-", "--", ":")
 
 
 def plot_run(outcome: Outcome, path: Path, world: int = 0) -> None:
@@ -58,34 +60,40 @@ def plot_run(outcome: Outcome, path: Path, world: int = 0) -> None:
     plt.close(fig)
 
 
-def plot_figure(points: Sequence[Point], figure: int, path: Path) -> None:
-    """Three panels (UAV count, speed, event duration), EDR mean with 95% CI bars."""
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5), sharey=True)
-    for ax, sweep in zip(axes, SWEEPS, strict=True):
-        for alg in ALGORITHMS_PLOTTED:
-            pts = sorted(
-                (
-                    p
-                    for p in points
-                    if p.job.figure == figure
-                    and p.job.sweep == sweep.name
-                    and p.job.algorithm == alg
-                ),
-                key=lambda p: p.job.x,
-            )
-            if not pts:
-                continue
-            x = np.array([p.job.x for p in pts])
-            y = np.array([p.result.edr_mean for p in pts])
-            e = np.array([p.result.edr_ci95 for p in pts])
-            ax.errorbar(x, y, yerr=e, capsize=3, label=alg, **_STYLE[alg])
+def plot_study(study: Study, summary: Sequence[Summary], path: Path) -> None:
+    """One panel per sweep: the study's metric (mean, 95% CI bars) against the sweep's x
+    key, a curve per algorithm (and event model, and value of any other varied key)."""
+    sweeps = study.sweeps
+    fig, axes = plt.subplots(1, len(sweeps), figsize=(5 * len(sweeps), 4.5), sharey=True)
+    axes = np.atleast_1d(axes)
+    metric = study.metric
+    for ax, sweep in zip(axes, sweeps, strict=True):
+        x_col = study.keys.index(sweep.x)
+        curves: dict[tuple, list[Summary]] = {}
+        for s in summary:
+            if s.key[0] == sweep.name:
+                others = tuple(  # zipped keys move with x: they do not split curves
+                    f"{k}={s.values[study.keys.index(k)]}"
+                    for k in sweep.keys
+                    if k != sweep.x and sweep.combine == "product"
+                )
+                curves.setdefault((s.key[2], s.key[3], others), []).append(s)
+        for (alg, events, others), pts in curves.items():
+            pts = sorted(pts, key=lambda s: float(s.values[x_col]))
+            label = ", ".join([alg, *([events] if len(study.events) > 1 else []), *others])
+            style = dict(_STYLE.get(alg, {}))
+            if len(study.events) > 1:  # one colour per algorithm, one line style per model
+                style["linestyle"] = _LINES[[e.value for e in study.events].index(events) % 3]
+            ax.errorbar(
+                [float(s.values[x_col]) for s in pts], [s.mean[metric] for s in pts],
+                yerr=[s.ci95[metric] for s in pts], capsize=3, label=label, **style,
+            )  # fmt: skip
         ax.set_xlabel(sweep.label)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("event detection ratio")
+    axes[0].set_ylabel(metric.replace("edr", "event detection ratio").replace("_", " "))
     axes[0].set_ylim(0, 1)
-    axes[0].legend(loc="lower right")
-    seeds = points[0].result.seeds if points else []
-    fig.suptitle(f"Fig. {figure}: {FIGURES[figure].value} events ({len(seeds)} seeds, 95% CI)")
+    axes[0].legend(loc="lower right", fontsize=8)
+    fig.suptitle(f"{study.title} ({len(study.seeds)} seeds, 95% CI)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

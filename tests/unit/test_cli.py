@@ -142,32 +142,66 @@ def test_experiment_checks_every_sweep_point_before_running(tmp_path):
     assert not list(tmp_path.iterdir())  # nothing half-done
 
 
-def test_experiment_writes_csv_and_png(tmp_path, monkeypatch):
-    from swarmctl.sim import experiment
-    from swarmctl.sim.experiment import Sweep
+def small_figure(folder, figure=13, events="regional"):
+    """A figure study with one point per axis (the real ones: tests/unit/sim)."""
+    folder.mkdir(exist_ok=True)
+    (folder / f"fig{figure}.yaml").write_text(
+        f"base: {PAPER_YAML}\nevents: [{events}]\nsweeps:\n"
+        "  - {name: uav_count, vary: {uav.count: [10]}}\n"
+        "  - {name: speed, vary: {uav.speed_m_s: [15]}}\n"
+        "  - {name: event_duration, vary: {events.dt_max_s: [30]}}\n"
+    )
+    return folder
 
-    monkeypatch.setattr(
-        experiment,
-        "SWEEPS",
-        (
-            Sweep("uav_count", "uav.count", "n", (10,)),
-            Sweep("speed", "uav.speed_m_s", "v", (15,)),
-            Sweep("event_duration", "events.dt_max_s", "d", (30,)),
-        ),
-    )
-    result = run(
-        "experiment",
-        *SHORT,
-        "--figure",
-        "13",
-        "--seeds",
-        "2",
-        "--out",
-        str(tmp_path),
-        "--workers",
-        "1",
-    )
+
+def test_experiment_writes_csv_and_png(tmp_path):
+    studies = small_figure(tmp_path / "studies")
+    out = tmp_path / "out"
+    args = ["experiment", *SHORT, "--figure", "13", "--seeds", "2", "--out", str(out),
+            "--studies", str(studies), "--workers", "1"]  # fmt: skip
+    result = run(*args)
     assert result.exit_code == 0, result.output
-    lines = (tmp_path / "fig13.csv").read_text().splitlines()
+    lines = (out / "fig13.csv").read_text().splitlines()
     assert lines[0] == "figure,sweep,x,algorithm,edr_mean,edr_ci95,seeds" and len(lines) == 16
-    assert (tmp_path / "fig13.png").read_bytes()[:4] == b"\x89PNG"
+    assert lines[1].startswith("13,uav_count,10,vf,") and lines[1].endswith(",2")
+    assert (out / "fig13.png").read_bytes()[:4] == b"\x89PNG"
+    assert len((out / "fig13" / "runs.csv").read_text().splitlines()) == 1 + 15 * 2
+    assert run(*args).exit_code == 0  # a second experiment replaces the first
+
+
+def test_sweep_runs_a_study_and_refuses_to_mix_studies(tmp_path):
+    study = small_figure(tmp_path / "studies", 11, "static") / "fig11.yaml"
+    out = tmp_path / "out"
+    result = run("sweep", str(study), "--seeds", "2", "--out", str(out), "--workers", "1")
+    assert result.exit_code == 0, result.output
+    assert "fig11: 3 points x 5 algorithms x 1 event models x 2 seeds" in result.output
+    assert {p.name for p in out.iterdir()} == {"runs.csv", "summary.csv", "study.json",
+                                               "fig11.png"}  # fmt: skip
+    again = run("sweep", str(study), "--out", str(out))
+    assert again.exit_code == 2 and "holds a study already; --resume finishes it" in again.output
+    resumed = run("sweep", str(study), "--seeds", "2", "--out", str(out), "--resume")
+    assert resumed.exit_code == 0, resumed.output  # nothing left to run: same files
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--cluster", "local:0"], "--cluster local:0: expected local:K with K >= 1 workers"),
+        (["--seeds", "0"], "Invalid value for '--seeds'"),
+    ],
+)
+def test_sweep_refuses_bad_values_before_making_anything(tmp_path, args, message):
+    study = small_figure(tmp_path / "studies", 11, "static") / "fig11.yaml"
+    out = tmp_path / "out"
+    result = CliRunner().invoke(cli, ["sweep", str(study), "--out", str(out), *args])
+    assert result.exit_code == 2 and message in result.output
+    assert not out.exists()
+
+
+def test_sweep_names_a_broken_study_in_one_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(f"base: {PAPER_YAML}\nsweeps: [{{name: a, vary: {{uav.count: [0]}}}}]\n")
+    result = CliRunner().invoke(cli, ["sweep", str(bad), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2
+    assert result.output.startswith(f"Error: {bad}: sweep a, uav.count = 0: uav.count:")
+    assert result.output.count("\n") == 1 and not (tmp_path / "o").exists()

@@ -1,48 +1,41 @@
-"""Sweeps write the promised CSV and figures; results do not depend on the worker count."""
+"""The paper's figures are three studies with the paper's axes; experiment runs them."""
 
 from __future__ import annotations
-
-import csv
 
 import msgspec
 import pytest
 
-from swarmctl.sim import experiment
-from swarmctl.sim.experiment import CSV_COLUMNS, Sweep, plan, plotted, run_experiment, write_csv
+from swarmctl.sim.experiment import FIGURES, STUDIES, figure_study, plotted
+from swarmctl.sim.study import StudyError
+from tests.conftest import REPO
 
 
-@pytest.fixture
-def small_sweeps(monkeypatch):
-    monkeypatch.setattr(
-        experiment,
-        "SWEEPS",
-        (
-            Sweep("uav_count", "uav.count", "number of UAVs", (10, 30)),
-            Sweep("speed", "uav.speed_m_s", "UAV speed (m/s)", (5, 25)),
-            Sweep("event_duration", "events.dt_max_s", "dT_max (s)", (10, 60)),
-        ),
-    )
-
-
-def test_experiment_csv_and_worker_independence(paper, small_sweeps, tmp_path):
-    cfg = paper.with_overrides({"sim.duration_s": 150})
-    one = run_experiment(cfg, [12], [0, 1], workers=1)
-    two = run_experiment(cfg, [12], [0, 1], workers=2)
-    assert [p.row() for p in one] == [p.row() for p in two]
-    assert len(one) == 3 * 2 * 5
-    path = tmp_path / "fig12.csv"
-    write_csv(one, path)
-    rows = list(csv.DictReader(path.open()))
-    assert tuple(rows[0]) == CSV_COLUMNS and len(rows) == 30
-    assert {r["algorithm"] for r in rows} == {"vf", "vf-coverage", "virfid", "rw", "rw-correlated"}
-    assert all(r["figure"] == "12" and r["seeds"] == "2" for r in rows)
-    by = {(r["sweep"], float(r["x"]), r["algorithm"]): float(r["edr_mean"]) for r in rows}
-    # more drones see more: the paper's first trend, on its own 2-seed scale
-    assert by["uav_count", 30, "vf"] > by["uav_count", 10, "vf"]
+@pytest.mark.parametrize("figure", sorted(FIGURES))
+def test_each_figure_is_a_study_of_the_papers_three_axes(paper, figure):
+    study = figure_study(figure, paper, seeds=20, studies=REPO / STUDIES)
+    assert study.events == (FIGURES[figure],)
+    assert study.algorithms == ("vf", "vf-coverage", "virfid", "rw", "rw-correlated")
+    axes = {s.name: [v for p in s.points for _, v in p.values] for s in study.sweeps}
+    assert axes == {
+        "uav_count": list(range(10, 101, 10)),
+        "speed": [5, 10, 15, 20, 25],
+        "event_duration": [10, 20, 30, 40, 50, 60],
+    }
+    assert study.seeds == tuple(range(20)) and len(study.run_keys()) == 21 * 5 * 20
+    assert study.sweeps[0].points[3].config.uav.count == 40  # the point's own config
+    assert study.sweeps[0].points[3].config.vf == paper.vf  # on the given base
 
 
 def test_figures_plot_coverage_mode_only_where_the_config_has_it(paper, live):
     assert plotted(paper) == ["vf", "vf-coverage", "virfid", "rw", "rw-correlated"]
     bare = msgspec.structs.replace(live, coverage=None)
     assert "vf-coverage" not in plotted(bare)
-    assert {j.algorithm for j in plan([11], bare)} == set(plotted(bare))
+    study = figure_study(11, bare, seeds=2, studies=REPO / STUDIES)
+    assert list(study.algorithms) == plotted(bare)
+
+
+def test_a_figure_study_about_other_events_is_refused(paper, tmp_path):
+    text = (REPO / STUDIES / "fig11.yaml").read_text()
+    (tmp_path / "fig11.yaml").write_text(text.replace("events: [static]", "events: [mobile]"))
+    with pytest.raises(StudyError, match=r"Fig\. 11 is about static events"):
+        figure_study(11, paper, seeds=2, studies=tmp_path)
