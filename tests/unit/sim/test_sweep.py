@@ -5,7 +5,12 @@ from __future__ import annotations
 
 import csv
 import itertools
+import os
 import re
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 import yaml
@@ -218,3 +223,37 @@ def test_the_readmes_example_study_loads(tmp_path):
     study = load_study(path)
     assert [len(s.points) for s in study.sweeps] == [10, 3]
     assert len(study.run_keys()) == 13 * 3 * 2 * 50
+
+
+def test_ctrl_c_keeps_the_finished_runs_and_resume_finishes_the_same_study(tmp_path):
+    study = write_study(tmp_path, seeds=40, batch=1, algorithms=["vf"], events=["static"])
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    command = [sys.executable, "-m", "swarmctl.cli", "sweep", str(study), "--workers", "2"]
+    subprocess.run([*command, "--out", str(whole)], check=True, capture_output=True, timeout=120)
+    proc = subprocess.Popen(
+        [*command, "--out", str(cut)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's Ctrl-C reaches it
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            runs = cut / RUNS
+            if runs.exists() and len(runs.read_text().splitlines()) > 10:
+                break
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    assert proc.returncode == 2, err
+    assert "interrupted: " in err and "--resume runs the rest" in err
+    kept = len((cut / RUNS).read_text().splitlines()) - 1
+    assert 10 <= kept < 200
+    subprocess.run([*command, "--out", str(cut), "--resume"], check=True, capture_output=True,
+                   timeout=120)  # fmt: skip
+    assert _files(cut) == _files(whole)
