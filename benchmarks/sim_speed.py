@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
+import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -37,8 +40,6 @@ def machine() -> str:
             if line.startswith("model name"):
                 model = line.split(":", 1)[1].strip()
                 break
-    import os
-
     return (
         f"{model}, {os.cpu_count()} cores; Python {platform.python_version()}, "
         f"numpy {np.__version__}, numba {numba.__version__} (kernels are single-threaded)"
@@ -97,41 +98,80 @@ def experiment() -> None:
     print()
 
 
+def rss_bytes() -> int:
+    """Resident set size of this process now (Linux /proc; 0 where it is not available)."""
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    return 0
+
+
+def peak_rss_bytes() -> int:
+    """Peak resident set size of this process so far (ru_maxrss is in KiB on Linux)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def step_cost() -> None:
+    """Per-step cost at the paper's density, N = 50 .. 10^6 (one seed each).
+
+    Each N runs past the first transient (40 s; 10 s for 10^6, where a step costs a
+    third of a second), then times the VF stepper alone and the whole simulator step.
+    The last line gives the memory of the 10^6 run: peak RSS growth over the process
+    before it, per drone, with the tracks' share (16 B per drone per recorded period).
+    """
     print(
         "| N | field (m) | VF step (neighbours + forces + motion) | agent-steps/s | "
         "ns per agent-step | full simulator step (+ connectivity, tracks) |"
     )
     print("|---|---|---|---|---|---|")
-    for n in (50, 1_000, 10_000, 100_000):
+    memory = None
+    for n in (50, 1_000, 10_000, 100_000, 1_000_000):
         side = float(1500 * np.sqrt(n / 50))  # the paper's density: 50 UAVs per 1500 m square
-        steps = 200 if n <= 1_000 else (50 if n <= 10_000 else 10)
+        steps = 200 if n <= 1_000 else (50 if n <= 10_000 else (10 if n <= 100_000 else 4))
+        warm = 40 if n <= 100_000 else 10
         cfg = PAPER.with_overrides(
             {
                 "uav.count": n,
                 "field.x_size_m": side,
                 "field.y_size_m": side,
                 "uav.deploy_square_m": side,
-                "sim.duration_s": 40 + 2 * steps + 1,
+                "sim.duration_s": warm + 2 * steps + 1,
             }
         )
+        gc.collect()
+        before = rss_bytes()
+        peak_before = peak_rss_bytes()
         sim = Simulation(cfg, "vf", [0])
-        sim.run(40)  # past the first transient, kernels compiled
+        sim.run(warm)  # past the first transient, kernels compiled
         t = time.perf_counter()
         for k in range(steps):  # the algorithm alone, on its own clock
             sim.stepper.step(sim.swarm, sim.t + k * sim.dt)
         algo = (time.perf_counter() - t) / steps
+        samples = sim.k + 1
+        if n == 1_000_000:  # the process never held this much before: the peak is this run's
+            memory = (max(peak_rss_bytes(), peak_before) - before, samples)
+        del sim
+        gc.collect()
         sim = Simulation(cfg, "vf", [0])
-        sim.run(40)
+        sim.run(warm)
         t = time.perf_counter()
         sim.run(sim.t + steps)
         full = (time.perf_counter() - t) / steps
+        del sim
         print(
             f"| {n:,} | {side:,.0f} | {algo * 1e3:.3f} ms | {n / algo / 1e6:.2f} M | "
             f"{algo / n * 1e9:.0f} | {full * 1e3:.3f} ms ({n / full / 1e6:.2f} M/s) |",
             flush=True,
         )
     print()
+    if memory is not None:
+        grown, samples = memory
+        n = 1_000_000
+        print(
+            f"10^6 drones: peak RSS growth {grown / 2**20:,.0f} MiB = {grown / n:,.0f} B per "
+            f"drone, of which tracks {16 * samples} B ({samples} recorded periods x 16 B); "
+            f"state and step temporaries {grown / n - 16 * samples:,.0f} B per drone."
+        )
+        print()
 
 
 def main() -> None:

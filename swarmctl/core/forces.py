@@ -198,31 +198,48 @@ def local_forces(
     f_form = np.zeros((n_rows, 2))
     f_coh = np.zeros((n_rows, 2))
     stiffness = np.zeros(n_rows)
+    # the orphan pull's exp(-1/dC) repeats (dC = C_max for every node beyond D_max): kept
+    last_dc = math.nan
+    last_pull = 0.0
     for i in range(n_rows):
         if is_root[i]:
             continue
         cix = centre[i, 0]
         ciy = centre[i, 1]
+        c_i = cohesion[i]
+        # sums kept in registers, in list order (stored once: the same bits as += in place)
+        form_x = form_y = gains = 0.0
+        coh_x = coh_y = 0.0
         has_higher = False
         for k in range(ptr[i], ptr[i + 1]):
             j = idx[k]
+            cjx = centre[j, 0]
+            cjy = centre[j, 1]
             fx, fy, gain = formation_pair(
-                cix, ciy, centre[j, 0], centre[j, 1], ids[i], ids[j], p.rho, p.eta_a, p.eta_r
+                cix, ciy, cjx, cjy, ids[i], ids[j], p.rho, p.eta_a, p.eta_r
             )
-            f_form[i, 0] += fx
-            f_form[i, 1] += fy
-            stiffness[i] += gain
-            if cohesion[j] > cohesion[i]:
+            form_x += fx
+            form_y += fy
+            gains += gain
+            if cohesion[j] > c_i:
                 has_higher = True
-                hx, hy = cohesion_pair(
-                    cix, ciy, centre[j, 0], centre[j, 1], cohesion[i], cohesion[j], p.eta_s
-                )
-                f_coh[i, 0] += hx
-                f_coh[i, 1] += hy
+                hx, hy = cohesion_pair(cix, ciy, cjx, cjy, c_i, cohesion[j], p.eta_s)
+                coh_x += hx
+                coh_y += hy
         rx = root_centre[i, 0]
         ry = root_centre[i, 1]
         if not has_higher and math.isfinite(rx) and math.isfinite(ry):
-            hx, hy = cohesion_pair(cix, ciy, rx, ry, cohesion[i], p.c_max, p.eta_s)
-            f_coh[i, 0] += hx
-            f_coh[i, 1] += hy
+            dc = p.c_max - c_i  # cohesion_pair toward the root, its exp reused when it repeats
+            if dc > 0.0:
+                if dc != last_dc:
+                    last_dc = dc
+                    last_pull = p.eta_s * math.exp(-1.0 / dc)
+                ux, uy, _ = unit(rx - cix, ry - ciy)
+                coh_x += last_pull * ux
+                coh_y += last_pull * uy
+        f_form[i, 0] = form_x
+        f_form[i, 1] = form_y
+        stiffness[i] = gains
+        f_coh[i, 0] = coh_x
+        f_coh[i, 1] = coh_y
     return f_form, f_coh, stiffness

@@ -41,6 +41,31 @@ def root_step(cx: float, cy: float, tx: float, ty: float, p: VFParams) -> tuple[
     return ux * step, uy * step
 
 
+@njit(cache=True, error_model="numpy")
+def unit_rows(xy: np.ndarray):
+    """``unit`` of every row of an (n, 2) array, as (ux, uy, norm) arrays.
+
+    One branch-free loop over the flat array, so it compiles to SIMD square roots and
+    divisions: the same IEEE operations as ``unit``, hence the same bits, several times
+    faster. (error_model="numpy": the division by a zero norm is computed, then
+    discarded by the select, instead of raising.)
+    """
+    flat = np.ascontiguousarray(xy).reshape(-1)
+    n = flat.size // 2
+    ux = np.empty(n)
+    uy = np.empty(n)
+    norm = np.empty(n)
+    for i in range(n):
+        x = flat[2 * i]
+        y = flat[2 * i + 1]
+        d = math.sqrt(x * x + y * y)
+        ok = (d > 0.0) & (d < math.inf)
+        ux[i] = x / d if ok else 0.0
+        uy[i] = y / d if ok else 0.0
+        norm[i] = d if ok else 0.0
+    return ux, uy, norm
+
+
 @njit(cache=True)
 def vf_motion(
     pos: np.ndarray,
@@ -69,16 +94,18 @@ def vf_motion(
     local = p.local_share * p.s_max * p.dt  # the local part's budget: half, by eq. (10)
     pos_next = np.empty((n_rows, 2))
     centre_next = np.empty((n_rows, 2))
+    circle_x, circle_y, circle_norm = unit_rows(f_circle)
+    local_x, local_y, local_norm = unit_rows(f_local[:n_rows])
     for i in range(n_rows):
-        ucx, ucy, fc = unit(f_circle[i, 0], f_circle[i, 1])
-        dist_c = min(p.eta_d * fc * p.dt, half)
+        ucx = circle_x[i]
+        ucy = circle_y[i]
+        dist_c = min(p.eta_d * circle_norm[i] * p.dt, half)
         if is_root[i]:
             mx, my = root_step(centre[i, 0], centre[i, 1], root_target[i, 0], root_target[i, 1], p)
         else:
-            ux, uy, fl = unit(f_local[i, 0], f_local[i, 1])
-            dist_l = force_step_length(fl, local, stiffness[i], p.damped)
-            mx = ux * dist_l
-            my = uy * dist_l
+            dist_l = force_step_length(local_norm[i], local, stiffness[i], p.damped)
+            mx = local_x[i] * dist_l
+            my = local_y[i] * dist_l
             if p.follow_root:
                 dx, dy = root_step(
                     root_centre[i, 0], root_centre[i, 1], root_target[i, 0], root_target[i, 1], p

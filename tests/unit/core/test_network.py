@@ -76,6 +76,36 @@ def test_dense_neighbour_lists_are_sorted_by_id_too():
         assert (np.diff(ids[idx[ptr[i] : ptr[i + 1]]]) > 0).all()
 
 
+def test_lists_sorted_by_id_whether_ids_follow_the_rows_or_not():
+    """Two paths give id order: ids increasing with the row within each key (the
+    simulator's worlds, no sort at all) and shuffled ids (the rows are sorted by id)."""
+    rng = np.random.default_rng(11)
+    n_worlds, n = 3, 400
+    pos = rng.uniform(0, 2500, (n_worlds * n, 2))
+    world = np.repeat(np.arange(n_worlds), n)
+    key = world * n + rng.integers(0, 2, n_worlds * n)  # two channels per world
+    alive = rng.random(n_worlds * n) > 0.05
+    tiled = np.tile(np.arange(n), n_worlds)  # ids repeat across worlds, as in a batch
+    shuffled = rng.permutation(n_worlds * n) + 7
+    for ids in (tiled, shuffled, shuffled[::-1].copy()):
+        ptr, idx = neighbour_csr(pos, key, alive, ids, 200.0, n_worlds * n)
+        got = [idx[ptr[i] : ptr[i + 1]].tolist() for i in range(n_worlds * n)]
+        assert got == brute_force(pos, key, alive, ids, 200.0, n_worlds * n)
+    ptr_row, idx_row = neighbour_csr(pos, key, alive, shuffled, 200.0, n_worlds * n, False)
+    assert (ptr_row == ptr).all()  # connectivity only: the same lists, in row order
+    for i in range(n_worlds * n):
+        assert idx_row[ptr[i] : ptr[i + 1]].tolist() == sorted(got[i])
+
+
+def test_crowded_rows_overflow_the_first_pair_buffer():
+    rng = np.random.default_rng(3)
+    n = 120
+    pos = rng.uniform(0, 30, (n, 2))  # every pair within range: n (n - 1) / 2 pairs
+    ptr, idx = neighbour_csr(pos, np.zeros(n, np.int64), np.ones(n, bool), np.arange(n), 50.0, n)
+    for i in range(n):
+        assert idx[ptr[i] : ptr[i + 1]].tolist() == [j for j in range(n) if j != i]
+
+
 def line_graph(n, spacing=150.0):
     pos = np.column_stack([np.arange(n) * spacing, np.zeros(n)])
     return neighbour_csr(pos, np.zeros(n, np.int64), np.ones(n, bool), np.arange(n), 200.0, n)
