@@ -23,29 +23,23 @@ from swarmctl.sim.sweep import open_runner, run_study
 REPO = Path(__file__).resolve().parents[1]
 
 
-def figure_set(*extra: str) -> float:
-    with tempfile.TemporaryDirectory() as out:
-        t = time.perf_counter()
-        subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "swarmctl.cli",
-                "experiment",
-                "--figure",
-                "all",
-                "--seeds",
-                "20",
-                "--out",
-                out,
-                *extra,
-            ],
-            check=True,
-            cwd=REPO,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        return time.perf_counter() - t
+def figure_set(out: Path, *extra: str) -> float:
+    command = [sys.executable, "-m", "swarmctl.cli", "experiment", "--figure", "all"]
+    t = time.perf_counter()
+    subprocess.run(
+        [*command, "--seeds", "20", "--out", str(out), *extra],
+        check=True,
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    return time.perf_counter() - t
+
+
+def same_files(a: Path, b: Path) -> bool:
+    """Every CSV under ``a`` has the same bytes under ``b``."""
+    names = sorted(p.relative_to(a) for p in a.rglob("*.csv"))
+    return bool(names) and all((a / n).read_bytes() == (b / n).read_bytes() for n in names)
 
 
 def task_overhead(tasks: int = 200) -> None:
@@ -95,12 +89,18 @@ def main() -> None:
     subprocess.run(
         [sys.executable, "-m", "swarmctl.cli", "--help"], check=True, stdout=subprocess.DEVNULL
     )
-    local = figure_set()
-    dask = figure_set("--cluster", "local:2")
+    with tempfile.TemporaryDirectory() as tmp:
+        local = figure_set(Path(tmp) / "local")
+        dask = figure_set(Path(tmp) / "dask", "--cluster", "local:2")
+        same = same_files(Path(tmp) / "local", Path(tmp) / "dask")
+        paper = same_files(REPO / "docs" / "paper", Path(tmp) / "dask")
     print("| `swarmctl experiment --figure all --seeds 20` (252 points x 20 seeds) | wall |")
     print("|---|---|")
     print(f"| local processes (default workers: 2 on this machine) | {local:.1f} s |")
     print(f"| `--cluster local:2` (Dask LocalCluster, 2 workers, loopback) | {dask:.1f} s |")
+    print()
+    print(f"Every CSV byte for byte the same on both: {same}; the figures' tables the same as")
+    print(f"docs/paper/fig1*.csv: {paper}.")
     print()
     task_overhead()
 

@@ -104,23 +104,29 @@ def _better_claims(
     ax: float,
     ay: float,
     rho: float,
-    sx: float,
-    sy: float,
-) -> int:
-    """How many neighbours of i sit on site (sx, sy) (steps from the anchor ax, ay) with
-    a better claim to it than i: nearer to it, or as near with a lower id."""
-    qx = ax + sx * rho
-    qy = ay + sy * rho
-    d_i = (centre[i, 0] - qx) ** 2 + (centre[i, 1] - qy) ** 2
-    better = 0
+    kx: float,
+    ky: float,
+    reach: int,
+    claims: np.ndarray,
+) -> None:
+    """claims[reach + mx, reach + my]: how many neighbours of i sit on site (kx + mx,
+    ky + my) (steps from the anchor ax, ay) with a better claim to it than i: nearer to
+    it, or as near with a lower id. One pass over the neighbours for the whole window."""
+    claims[:, :] = 0
     for k in range(ptr[i], ptr[i + 1]):
         j = idx[k]
-        if round((centre[j, 0] - ax) / rho) != sx or round((centre[j, 1] - ay) / rho) != sy:
+        sx = round((centre[j, 0] - ax) / rho)
+        sy = round((centre[j, 1] - ay) / rho)
+        mx = sx - kx
+        my = sy - ky
+        if abs(mx) > reach or abs(my) > reach:
             continue
+        qx = ax + sx * rho
+        qy = ay + sy * rho
+        d_i = (centre[i, 0] - qx) ** 2 + (centre[i, 1] - qy) ** 2
         d_j = (centre[j, 0] - qx) ** 2 + (centre[j, 1] - qy) ** 2
         if d_j < d_i or (d_j == d_i and ids[j] < ids[i]):
-            better += 1
-    return better
+            claims[int(mx) + reach, int(my) + reach] += 1
 
 
 @njit(cache=True)
@@ -143,14 +149,12 @@ def _inside(fence: Fence, ax: float, ay: float, rho_open: float, sx: float, sy: 
 @njit(cache=True)
 def _window(
     kx: float, ky: float, reach: int, own: bool, root_x: float, root_y: float,
-    ax: float, ay: float, rho_open: float, fence: Fence,
-) -> tuple[np.ndarray, np.ndarray, int]:
+    ax: float, ay: float, rho_open: float, fence: Fence, site_x: np.ndarray, site_y: np.ndarray,
+) -> int:
     """The sites within ``reach`` steps of (kx, ky) a member may take: inside the fence
     once the net is open, not the root's, and (``own`` False) not (kx, ky) itself.
-    Returns (steps x, steps y, how many), in one fixed order."""
-    width = 2 * reach + 1
-    site_x = np.empty(width * width)
-    site_y = np.empty(width * width)
+    Writes their steps into ``site_x``, ``site_y`` (at least (2 reach + 1)^2 long) in
+    one fixed order and returns how many."""
     n = 0
     for mx in range(-reach, reach + 1):
         for my in range(-reach, reach + 1):
@@ -162,7 +166,7 @@ def _window(
                 site_x[n] = sx
                 site_y[n] = sy
                 n += 1
-    return site_x, site_y, n
+    return n
 
 
 @njit(cache=True)
@@ -186,7 +190,10 @@ def _shared_site(
     sites within ``reach`` of it greedily, nearest pair first. Returns (sx, sy, got one)."""
     kx = round((centre[i, 0] - ax) / rho)
     ky = round((centre[i, 1] - ay) / rho)
-    site_x, site_y, n_sites = _window(kx, ky, reach, True, root_x, root_y, ax, ay, rho_open, fence)
+    width = 2 * reach + 1
+    site_x = np.empty(width * width)
+    site_y = np.empty(width * width)
+    n_sites = _window(kx, ky, reach, True, root_x, root_y, ax, ay, rho_open, fence, site_x, site_y)
     if n_sites == 0:  # no site of the open net within reach: nothing to share here
         return kx, ky, False
     members = np.empty(ptr[i + 1] - ptr[i] + 1, dtype=np.int64)
@@ -207,22 +214,32 @@ def _shared_site(
             dy = ay + site_y[q] * rho - centre[members[m], 1]
             cost[m * n_sites + q] = dx * dx + dy * dy
     # the others can take at most n_members - 1 sites before i: i is served by the cost
-    # of its n_members-th nearest site, and dearer pairs cannot change its share
+    # of its n_members-th nearest site, and dearer pairs cannot change its share. Greedy
+    # decisions on pairs up to a cost never depend on dearer pairs, so the pairs are taken
+    # in bands up to i's 1st, 2nd, 4th, ... nearest site: i is usually served in the first
+    # ones, and the order (cost, then member, then site) is the one a full sort gives.
     own = np.sort(cost[:n_sites])
-    bound = own[min(n_members, n_sites) - 1]
-    pairs = np.flatnonzero(cost <= bound)
+    last = min(n_members, n_sites) - 1
     member_done = np.zeros(n_members, dtype=np.bool_)
     site_done = np.zeros(n_sites, dtype=np.bool_)
-    for pair in pairs[np.argsort(cost[pairs], kind="mergesort")]:  # ties: member, site
-        m = pair // n_sites
-        q = pair % n_sites
-        if member_done[m] or site_done[q]:
-            continue
-        if m == 0:
-            return site_x[q], site_y[q], True
-        member_done[m] = True
-        site_done[q] = True
-    return kx, ky, False
+    low = -math.inf
+    rank = 0
+    while True:
+        high = own[min(rank, last)]
+        band = np.flatnonzero((cost > low) & (cost <= high))
+        for pair in band[np.argsort(cost[band], kind="mergesort")]:  # ties: member, site
+            m = pair // n_sites
+            q = pair % n_sites
+            if member_done[m] or site_done[q]:
+                continue
+            if m == 0:
+                return site_x[q], site_y[q], True
+            member_done[m] = True
+            site_done[q] = True
+        if rank >= last:
+            return kx, ky, False
+        low = high
+        rank = 2 * rank + 1
 
 
 @njit(cache=True)
@@ -292,6 +309,9 @@ def lattice_forces(
     free_x = np.empty(width * width)
     free_y = np.empty(width * width)
     free_d = np.empty(width * width)
+    claims = np.zeros((width, width), dtype=np.int64)
+    site_x = np.empty(width * width)
+    site_y = np.empty(width * width)
     opening = rho < p.rho
     mid_x, mid_y = fence_middle(fence)
     for i in range(n_rows):
@@ -314,20 +334,21 @@ def lattice_forces(
             else:
                 best_x, best_y = _rim_step(kx, ky, ax, ay, p.rho, root_x, root_y, fence)
         else:
-            behind = _better_claims(centre, ids, ptr, idx, i, ax, ay, rho, kx, ky)
+            _better_claims(centre, ids, ptr, idx, i, ax, ay, rho, kx, ky, reach, claims)
+            behind = claims[reach, reach]
             if (kx == root_x and ky == root_y) or not _inside(fence, ax, ay, p.rho, kx, ky):
                 behind = max(behind, 1)  # the root's site or one outside: no site of its own
             own_rank = _rank(kx, ky, root_x, root_y)
             n_free = 0
             best_d = math.inf
-            site_x, site_y, n_sites = _window(
-                kx, ky, reach, False, root_x, root_y, ax, ay, p.rho, fence
+            n_sites = _window(
+                kx, ky, reach, False, root_x, root_y, ax, ay, p.rho, fence, site_x, site_y
             )
             for q in range(n_sites):
                 sx = site_x[q]
                 sy = site_y[q]
                 d = math.hypot(ax + sx * rho - centre[i, 0], ay + sy * rho - centre[i, 1])
-                if d > judge or _better_claims(centre, ids, ptr, idx, i, ax, ay, rho, sx, sy):
+                if d > judge or claims[int(sx - kx) + reach, int(sy - ky) + reach] > 0:
                     continue
                 if behind == 0:  # on its own site: only a nearer one to the root, nearest
                     if _rank(sx, sy, root_x, root_y) < own_rank and d < best_d:
