@@ -94,7 +94,7 @@ def main() -> None:
         dask = figure_set(Path(tmp) / "dask", "--cluster", "local:2")
         same = same_files(Path(tmp) / "local", Path(tmp) / "dask")
         paper = same_files(REPO / "docs" / "paper", Path(tmp) / "dask")
-    print("| `swarmctl experiment --figure all --seeds 20` (252 points x 20 seeds) | wall |")
+    print("| `swarmctl experiment --figure all --seeds 20` (315 points x 20 seeds) | wall |")
     print("|---|---|")
     print(f"| local processes (default workers: 2 on this machine) | {local:.1f} s |")
     print(f"| `--cluster local:2` (Dask LocalCluster, 2 workers, loopback) | {dask:.1f} s |")
