@@ -27,8 +27,12 @@ vf:
   eta_a: 0.1                 # attraction per metre beyond rho; acts only in the 10 m band up to R_comm
   eta_r: 0.5                 # repulsion per metre inside rho: stiff, so cohesion compresses the lattice
                              # by only ~3% (median spacing 184 m); `damped` keeps it from chattering
-  eta_s: 3.0                 # bound of one cohesion term: strong enough that leaves picked by a split
-                             # gather around their new root (> 1 m/s) instead of jamming in a chain
+  eta_s: 0.3                 # bound of one cohesion term while monitoring: weak, so the lattice spreads
+                             # over its field instead of huddling round the root (docs/tuning.md)
+  eta_s_gather: 5.0          # ... while the root gathers drones: on its way to a relocation target (a
+                             # merge's approach too) and after a split: strong, so leaves picked by a
+                             # split gather round their new root instead of jamming in a chain
+  gather_s: 900              # both roots gather this long after a split
   eta_c: 1.0                 # circle force eta_c * S_uav = 15 saturates eq. (9): circling uses its
   eta_d: 1.0                 # whole half of the speed budget (lap 2 pi 40 m / 7.5 m/s = 34 s)
   c_max: 40.0                # root's cohesion value; with d_max the value falls 0.01 per metre, so one

@@ -66,7 +66,9 @@ class VFSection(_Section):
     rho_m: Positive
     eta_a: NonNegative
     eta_r: NonNegative
-    eta_s: NonNegative
+    eta_s: NonNegative  # cohesion bound while monitoring
+    eta_s_gather: NonNegative  # ... while the root gathers (split, relocation, merge)
+    gather_s: NonNegative  # how long both roots gather after a split
     eta_c: NonNegative
     eta_d: NonNegative
     c_max: Positive

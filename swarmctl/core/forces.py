@@ -185,6 +185,7 @@ def local_forces(
     ptr: np.ndarray,
     idx: np.ndarray,
     p: VFParams,
+    bound: np.ndarray,
 ):
     """Eq. (7) in its parts: (formation sum, cohesion sum incl. the orphan pull, stiffness).
 
@@ -193,6 +194,8 @@ def local_forces(
     C(j) - C(i) := C_max - C(i), so a member out of range of the network still returns.
     ``stiffness`` is the sum of the formation gains that acted (1/m): a bound on how fast
     the formation force can change per metre moved, used by the no-overshoot cap.
+    ``bound``: each row's cohesion bound, NaN for eta_s (the monitoring one); a network
+    whose root gathers drones (a split, a relocation) pulls with eta_s_gather instead.
     """
     n_rows = ptr.size - 1
     f_form = np.zeros((n_rows, 2))
@@ -200,13 +203,14 @@ def local_forces(
     stiffness = np.zeros(n_rows)
     # the orphan pull's exp(-1/dC) repeats (dC = C_max for every node beyond D_max): kept
     last_dc = math.nan
-    last_pull = 0.0
+    last_exp = 0.0
     for i in range(n_rows):
         if is_root[i]:
             continue
         cix = centre[i, 0]
         ciy = centre[i, 1]
         c_i = cohesion[i]
+        eta_s = bound[i] if math.isfinite(bound[i]) else p.eta_s
         # sums kept in registers, in list order (stored once: the same bits as += in place)
         form_x = form_y = gains = 0.0
         coh_x = coh_y = 0.0
@@ -223,7 +227,7 @@ def local_forces(
             gains += gain
             if cohesion[j] > c_i:
                 has_higher = True
-                hx, hy = cohesion_pair(cix, ciy, cjx, cjy, c_i, cohesion[j], p.eta_s)
+                hx, hy = cohesion_pair(cix, ciy, cjx, cjy, c_i, cohesion[j], eta_s)
                 coh_x += hx
                 coh_y += hy
         rx = root_centre[i, 0]
@@ -233,10 +237,11 @@ def local_forces(
             if dc > 0.0:
                 if dc != last_dc:
                     last_dc = dc
-                    last_pull = p.eta_s * math.exp(-1.0 / dc)
+                    last_exp = math.exp(-1.0 / dc)
+                pull = eta_s * last_exp
                 ux, uy, _ = unit(rx - cix, ry - ciy)
-                coh_x += last_pull * ux
-                coh_y += last_pull * uy
+                coh_x += pull * ux
+                coh_y += pull * uy
         f_form[i, 0] = form_x
         f_form[i, 1] = form_y
         stiffness[i] = gains

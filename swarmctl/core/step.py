@@ -35,6 +35,7 @@ class Rows(NamedTuple):
     is_root: np.ndarray  # (n,) bool
     root_centre: np.ndarray  # (n, 2) the centre of each row's root (NaN: not known)
     root_target: np.ndarray  # (stepped rows, 2) its root's relocation target (NaN: none)
+    bound: np.ndarray | None = None  # (stepped rows,) cohesion bound (NaN or None: eta_s)
 
 
 class VFStep(NamedTuple):
@@ -84,9 +85,10 @@ def vf_step(
             rows.root_centre[:n_rows], rows.is_root[:n_rows], rows.root_target, fence, opening
         )
     else:
+        bound = np.full(n_rows, np.nan) if rows.bound is None else rows.bound
         f_form, f_coh, stiffness = local_forces(
             rows.centre, rows.cohesion, rows.root_centre, rows.is_root, rows.ids, ptr, idx,
-            params,
+            params, bound,
         )  # fmt: skip
     f_circle = circle_force(rows.pos, rows.centre, n_rows, t, moving)
     pos_next, centre_next = vf_motion(
@@ -121,6 +123,7 @@ class OwnRole(NamedTuple):
     root_centre: tuple[float, float]  # its root's centre (a root: its own)
     root_target: tuple[float, float] | None  # the relocation target, None: holding still
     lattice_age: float = math.inf  # s since its network's lattice began to form (coverage)
+    cohesion_bound: float = math.nan  # while its root gathers: eta_s_gather (NaN: eta_s)
 
 
 class NodeStep(NamedTuple):
@@ -170,7 +173,8 @@ def node_step(
     sight = None
     if params.square:
         sight = neighbour_csr(pos, heard.channel, alive, heard.ids, sight_range(params), 1)
-    rows = Rows(heard.ids, pos, centre, cohesion, is_root, root_centre, root_target)
+    bound = np.array([own.cohesion_bound], dtype=np.float64)
+    rows = Rows(heard.ids, pos, centre, cohesion, is_root, root_centre, root_target, bound)
     step = vf_step(rows, ptr, idx, t, params, box, sight, own.lattice_age)
     return NodeStep(
         pos=step.pos[0], centre=step.centre[0], f_circle=step.f_circle[0],

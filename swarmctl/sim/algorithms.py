@@ -69,18 +69,21 @@ class VirtualForce:
 
     def __init__(self, config: Config, rngs: Sequence[np.random.Generator], swarm: Swarm):
         self.params = config.vf_params(self.coverage)
+        swarm.merge_by_approach = not self.coverage
         self.box = config.field_box()
         self.r_comm = config.uav.comm_range_m
 
     def step(self, swarm: Swarm, t: float) -> Graph:
-        ptr, idx = comm_graph(swarm, self.r_comm)
-        root_centre, root_target = swarm.root_view()
         p = self.params
+        swarm.settle_merges(p.rho)  # before the graph: it must see the channels joined
+        ptr, idx = comm_graph(swarm, self.r_comm)
+        root_centre, root_target, bound = swarm.root_view()
         cohesion = cohesion_value(swarm.centre, root_centre, swarm.is_root, p.c_max, p.d_max)
         rows = Rows(swarm.ids, swarm.pos, swarm.centre, cohesion, swarm.is_root, root_centre,
-                    root_target)  # fmt: skip
+                    root_target, bound)  # fmt: skip
         sight = comm_graph(swarm, sight_range(p)) if p.square else None
         nxt = vf_step(rows, ptr, idx, t, p, self.box, sight)
+        swarm.tick(p.dt)
         if swarm.alive.all():
             swarm.pos, swarm.centre = nxt.pos, nxt.centre
         else:  # silent drones stay where they were last seen

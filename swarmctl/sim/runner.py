@@ -25,7 +25,7 @@ from swarmctl.core.events import (
 )
 from swarmctl.core.network import component_labels, keys_connected
 from swarmctl.sim.algorithms import ALGORITHMS, unusable
-from swarmctl.sim.swarm import Swarm
+from swarmctl.sim.swarm import Gathering, Swarm
 
 
 def seed_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
@@ -100,9 +100,11 @@ class Simulation:
         streams = [seed_streams(s) for s in self.seeds]
         initial = np.stack([deploy_positions(config, d) for d, _, _ in streams])
         self.event_rngs = [e for _, e, _ in streams]
+        vf = config.vf
         self.swarm = Swarm.deploy(
-            initial, config.uav.root_id, config.field_box(), config.vf.circle_radius_m
-        )
+            initial, config.uav.root_id, config.field_box(), vf.circle_radius_m,
+            Gathering(vf.eta_s_gather, vf.gather_s),
+        )  # fmt: skip
         self.stepper = ALGORITHMS[algorithm](config, [m for _, _, m in streams], self.swarm)
         self.dt = config.sim.dt_s
         self.n_steps = periods(config)

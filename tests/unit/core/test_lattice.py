@@ -145,7 +145,7 @@ def test_node_step_equals_the_simulator_row_in_coverage_mode(paper, params, at_s
         s.split(0, 0, (1200.0, 1200.0), 8, paper.uav.comm_range_m)
         s.alive[17] = False
         sim.run(at_s + 3)
-    root_centre, root_target = s.root_view()
+    root_centre, root_target, _ = s.root_view()
     cohesion = cohesion_value(s.centre, root_centre, s.is_root, params.c_max, params.d_max)
     expected = copy.deepcopy(s)
     sim.stepper.step(expected, sim.t)  # what the simulator flies next

@@ -29,19 +29,19 @@ def mid_flight(paper):
 def batch_step(paper, sim, params):
     """The whole swarm's step, built by hand from the core functions."""
     s = sim.swarm
-    root_centre, root_target = s.root_view()
+    root_centre, root_target, bound = s.root_view()
     cohesion = cohesion_value(s.centre, root_centre, s.is_root, params.c_max, params.d_max)
     ptr, idx = neighbour_csr(s.pos, s.key(), s.alive, s.ids, paper.uav.comm_range_m, len(s.ids))
-    rows = Rows(s.ids, s.pos, s.centre, cohesion, s.is_root, root_centre, root_target)
+    rows = Rows(s.ids, s.pos, s.centre, cohesion, s.is_root, root_centre, root_target, bound)
     step = vf_step(rows, ptr, idx, sim.t, params, paper.field_box())
-    return step, cohesion, root_centre, root_target, np.diff(ptr)
+    return step, cohesion, root_centre, root_target, bound, np.diff(ptr)
 
 
 @pytest.mark.parametrize("locked", [True, False])
 def test_node_step_equals_batch_row(paper, mid_flight, locked):
     params = paper.vf_params()._replace(phase_locked=locked)
     s, t = mid_flight.swarm, mid_flight.t
-    batch, cohesion, root_centre, root_target, degree = batch_step(paper, mid_flight, params)
+    batch, cohesion, root_centre, root_target, bound, degree = batch_step(paper, mid_flight, params)
     rng = np.random.default_rng(0)
     checked = 0
     for i in np.flatnonzero(s.alive):
@@ -49,7 +49,7 @@ def test_node_step_equals_batch_row(paper, mid_flight, locked):
         rows = np.concatenate([[i], heard])
         heard_rows = Heard(s.ids[rows], s.pos[rows], s.centre[rows], s.channel[rows],
                            cohesion[rows], s.alive[rows])  # fmt: skip
-        role = OwnRole(bool(s.is_root[i]), root_centre[i], root_target[i])
+        role = OwnRole(bool(s.is_root[i]), root_centre[i], root_target[i], cohesion_bound=bound[i])
         mine = node_step(heard_rows, role, t, params, paper.field_box(), paper.uav.comm_range_m)
         for field in batch._fields:
             assert np.array_equal(getattr(mine, field), getattr(batch, field)[i]), (i, field)
@@ -58,6 +58,7 @@ def test_node_step_equals_batch_row(paper, mid_flight, locked):
     assert checked == 49
     # the situation really exercised every term: two channels, a moving root, formation
     assert len(set(s.channel.tolist())) == 2 and np.isfinite(root_target).any()
+    assert np.isfinite(bound).sum() > 40  # the split's two networks gather (eta_s_gather)
     assert (np.linalg.norm(batch.f_formation, axis=1) > 0).sum() > 40
     assert (np.linalg.norm(batch.f_cohesion, axis=1) > 0).sum() > 40
 
@@ -76,7 +77,7 @@ def test_batch_step_is_what_the_simulator_flies(paper, mid_flight):
 def test_untrustworthy_rows_change_nothing(paper, mid_flight):
     """Echoes of itself, repeated ids, NaN records and dead rows are ignored."""
     params, s, t = paper.vf_params(), mid_flight.swarm, mid_flight.t
-    root_centre, root_target = s.root_view()
+    root_centre, root_target, _ = s.root_view()
     cohesion = cohesion_value(s.centre, root_centre, s.is_root, params.c_max, params.d_max)
     i = 5
     clean = np.concatenate([[i], np.flatnonzero(np.arange(len(s.ids)) != i)])

@@ -14,6 +14,7 @@ import time
 
 import pytest
 import yaml
+from distributed import LocalCluster
 
 from swarmctl.core.events import EventModel
 from swarmctl.sim.runner import simulate
@@ -154,6 +155,13 @@ def test_the_same_bytes_in_process_on_a_pool_and_on_a_dask_local_cluster(tmp_pat
         with open_runner(cluster, workers) as run:
             run_study(study, tmp_path / name, run)
         outputs.append(_files(tmp_path / name))
+    # a scheduler that runs elsewhere, reached by its address (here: on loopback)
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+    ) as cluster, open_runner(cluster.scheduler_address, 1) as run:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        run_study(study, tmp_path / "address", run)
+    outputs.append(_files(tmp_path / "address"))
     rebatched = load_study(write_study(tmp_path, name="rebatched", batch=3))
     with open_runner(None, 1) as run:
         run_study(rebatched, tmp_path / "rebatched", run)

@@ -1,0 +1,98 @@
+"""Gains per phase and the merge's approach (docs/tuning.md "Cohesion while monitoring").
+
+Members monitor at the weak cohesion bound eta_s; their root's beacon announces the
+strong one (eta_s_gather) while it relocates and for gather_s after a split. A merge
+moves the arriving network to the other as one (its root relocates) and joins the
+channels once they are within rho of each other.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from swarmctl.sim.runner import Simulation
+
+
+@pytest.fixture
+def wide(paper):
+    return paper.with_overrides(
+        {"field.x_size_m": 5000, "field.y_size_m": 4000, "sim.duration_s": 3000}
+    )
+
+
+def bounds_of(sim):
+    return sim.swarm.root_view()[2]
+
+
+def test_members_monitor_at_eta_s_and_gather_while_their_root_relocates(wide):
+    sim = Simulation(wide, "vf", [0])
+    sim.run(200)
+    assert np.isnan(bounds_of(sim)).all()  # no command: everybody monitors (eta_s = 0.3)
+    x, y = sim.swarm.centre[0]
+    sim.swarm.relocate(0, 0, (x + 40.0, y))  # 20 s at 2 m/s
+    assert (bounds_of(sim) == wide.vf.eta_s_gather).all()
+    sim.run(sim.t + 25)
+    assert np.allclose(sim.swarm.centre[0], [x + 40.0, y])
+    assert np.isnan(bounds_of(sim)).all()  # arrived: monitoring again
+
+
+def test_both_roots_of_a_split_gather_for_gather_s(wide):
+    sim = Simulation(wide, "vf", [0])
+    sim.run(200)
+    x, y = sim.swarm.centre[0]
+    plan = sim.swarm.split(0, 0, (x + 900.0, y), 10, wide.uav.comm_range_m)
+    sim.run(sim.t + 100)  # the new root is still on its way: 900 m at 2 m/s
+    assert (bounds_of(sim) == wide.vf.eta_s_gather).all()
+    sim.run(sim.t + wide.vf.gather_s)  # long arrived, and gather_s over
+    assert np.isnan(bounds_of(sim)).all()
+    assert (sim.swarm.channel == plan.new_root).sum() == 10
+
+
+def test_a_merge_carries_the_network_over_and_joins_within_rho(wide):
+    sim = Simulation(wide, "vf", [0])
+    sim.run(200)
+    swarm = sim.swarm
+    x, y = swarm.centre[0]
+    plan = swarm.split(0, 0, (x + 1500.0, y), 15, wide.uav.comm_range_m)
+    sim.run(sim.t + 900)
+    new = plan.new_root
+    swarm.merge(0, new, 0)
+    assert (swarm.channel == new).sum() == 15  # not joined yet: far apart
+    assert np.allclose(swarm.target[new], swarm.centre[0])  # its root heads for root 0
+    rho = wide.vf.rho_m
+    gaps = []
+    while (swarm.channel == new).any():
+        mine, theirs = swarm.pos[swarm.channel == new], swarm.pos[swarm.channel == 0]
+        gaps.append(cKDTree(theirs).query(mine)[0].min())
+        sim.step()
+    assert len(gaps) > 50 and min(gaps[:-1]) > rho >= gaps[-1]  # joined at the first contact
+    assert swarm.is_root.sum() == 1 and swarm.is_root[0]
+    assert np.isnan(np.delete(swarm.target, 0, axis=0)).all()  # no stale target
+    assert sim.connected[sim.k - len(gaps) : sim.k].all()  # two networks, then one
+
+
+def test_a_relocate_calls_off_an_approaching_merge(wide):
+    sim = Simulation(wide, "vf", [0])
+    sim.run(200)
+    swarm = sim.swarm
+    x, y = swarm.centre[0]
+    plan = swarm.split(0, 0, (x + 1500.0, y), 15, wide.uav.comm_range_m)
+    sim.run(sim.t + 900)
+    swarm.merge(0, plan.new_root, 0)
+    elsewhere = (float(swarm.centre[plan.new_root][0]), y + 300.0)
+    swarm.relocate(0, plan.new_root, elsewhere)
+    sim.run(sim.t + 300)
+    assert (swarm.channel == plan.new_root).sum() == 15 and not swarm.merging
+    assert np.allclose(swarm.centre[plan.new_root], elsewhere)
+
+
+def test_coverage_mode_merges_at_once(paper):
+    cfg = paper.with_overrides({"field.x_size_m": 5000, "field.y_size_m": 4000})
+    sim = Simulation(cfg, "vf-coverage", [0])
+    sim.run(100)
+    plan = sim.swarm.split(0, 0, (4000.0, 2000.0), 10, cfg.uav.comm_range_m)
+    sim.run(sim.t + 10)
+    sim.swarm.merge(0, plan.new_root, 0)
+    assert (sim.swarm.channel == 0).all() and not sim.swarm.merging
