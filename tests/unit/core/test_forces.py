@@ -133,7 +133,9 @@ def three_nodes():
 
 def test_local_force_is_eq7_sum_and_root_feels_nothing():
     ids, centre, is_root, root_centre, coh, ptr, idx = three_nodes()
-    f_form, f_coh, stiffness = local_forces(centre, coh, root_centre, is_root, ids, ptr, idx, P, monitoring(centre))
+    f_form, f_coh, stiffness = local_forces(
+        centre, coh, root_centre, is_root, ids, ptr, idx, P, monitoring(centre)
+    )
     assert not f_form[0].any() and not f_coh[0].any()  # the root
     # node 1 hears 0 (100 m) and 2 (150 m): both repel; the root pulls (dC = 40 - 39)
     expected_form = np.array([0.5 * 90 - 0.5 * 40, 0.0])
@@ -152,7 +154,9 @@ def test_orphan_is_pulled_toward_its_root_centre():
     is_root = np.array([False])
     coh = cohesion_value(centre, root_centre, is_root, P.c_max, P.d_max)  # 30
     ptr, idx = np.array([0, 0]), np.zeros(0, np.int64)
-    _, f_coh, _ = local_forces(centre, coh, root_centre, is_root, ids, ptr, idx, P, monitoring(centre))
+    _, f_coh, _ = local_forces(
+        centre, coh, root_centre, is_root, ids, ptr, idx, P, monitoring(centre)
+    )
     np.testing.assert_allclose(f_coh[0], [-3.0 * math.exp(-1.0 / 10.0), 0.0])
     # no root known: no pull at all (the agent's isolation rules take over)
     _, f_none, _ = local_forces(centre, coh, NO_ROOT, is_root, ids, ptr, idx, P, monitoring(centre))
@@ -168,7 +172,7 @@ def test_a_gathering_row_pulls_with_its_own_bound_and_the_rest_with_eta_s():
     orphan = one_row(1000.0, 0.0)
     c = cohesion_value(orphan, one_row(0.0, 0.0), np.array([False]), P.c_max, P.d_max)
     _, pulls, _ = local_forces(
-        np.vstack([orphan, orphan + [0.0, 500.0]]), np.repeat(c, 2), np.zeros((2, 2)),
+        np.vstack([orphan, orphan + np.array([0.0, 500.0])]), np.repeat(c, 2), np.zeros((2, 2)),
         np.array([False, False]), np.array([5, 6]), np.array([0, 0, 0]),
         np.zeros(0, np.int64), P, np.array([0.3, 6.0]),
     )  # fmt: skip
@@ -205,7 +209,9 @@ def test_coincident_nodes_produce_no_nan(n, where, t):
     root_centre = np.tile(np.array(where), (n, 1))
     coh = cohesion_value(centre, root_centre, is_root, P.c_max, P.d_max)
     ptr, idx = neighbour_csr(centre, np.zeros(n, np.int64), np.ones(n, bool), ids, 200.0, n)
-    f_form, f_coh, stiffness = local_forces(centre, coh, root_centre, is_root, ids, ptr, idx, P, monitoring(centre))
+    f_form, f_coh, stiffness = local_forces(
+        centre, coh, root_centre, is_root, ids, ptr, idx, P, monitoring(centre)
+    )
     f_circle = circle_force(centre, centre, n, t, P)
     for f in (f_form, f_coh, stiffness, f_circle):
         assert np.isfinite(f).all()
