@@ -31,8 +31,8 @@ vf:
                              # by only ~3%; `damped` keeps it from chattering
   eta_s: 3.0                 # bound of one cohesion term: strong enough that leaves picked by a split
                              # gather around their new root (> 1 m/s) instead of jamming in a chain
-  eta_s_gather: 3.0          # the same while gathering: agents' roots do not announce gathering, so a
-  gather_s: 0                # live fleet flies one bound (the simulator's runs of this config too)
+  eta_s_gather: 3.0          # the same while the root relocates: small fields, one bound (paper.yaml
+  gather_s: 0                # splits the two; a live old root is not told of a split: no gather_s)
   eta_c: 1.0                 # circle force eta_c * S_uav = 10 saturates eq. (9): circling uses half
   eta_d: 1.0                 # the speed budget (lap 2 pi 15 m / 5 m/s = 19 s)
   c_max: 40.0                # root's cohesion value; it falls 0.033 per metre, so one

@@ -259,6 +259,7 @@ class Config(_Section):
             eta_a=vf.eta_a,
             eta_r=vf.eta_r,
             eta_s=vf.eta_s,
+            eta_s_gather=vf.eta_s_gather,
             eta_c=vf.eta_c,
             eta_d=vf.eta_d,
             c_max=vf.c_max,

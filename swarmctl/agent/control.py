@@ -79,7 +79,7 @@ def force_update(
         ids[r], pos[r], centre[r], channel[r] = s.id, s.pos, s.centre, s.channel
         cohesion[r], alive[r] = s.cohesion, in_network(s)
     role = OwnRole(own.is_root, root.centre if root.centre is not None else own.centre,
-                   root.target, root.lattice_age)  # fmt: skip
+                   root.target, root.lattice_age, gathering_bound(root, params))  # fmt: skip
     step = node_step(Heard(ids, pos, centre, channel, cohesion, alive), role, t, params, box,
                      r_comm)  # fmt: skip
     vx = (step.pos[0] - own.pos[0]) / params.dt
@@ -93,6 +93,13 @@ def force_update(
         f_cohesion=_vec(step.f_cohesion),
         neighbours=step.neighbours,
     )
+
+
+def gathering_bound(root: RootView, params: VFParams) -> float:
+    """The cohesion bound the root's beacon implies: eta_s_gather while it is on its way
+    to a target (it gathers its network, as in the simulator), else NaN (eta_s)."""
+    away = root.centre is not None and root.target is not None
+    return params.eta_s_gather if away and math.dist(root.centre, root.target) > 0.0 else math.nan
 
 
 def warm_up(params: VFParams, box: FieldBox, r_comm: float) -> None:

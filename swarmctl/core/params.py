@@ -35,6 +35,7 @@ class VFParams(NamedTuple):
     spread_from: float = math.nan  # square lattice: spacing at t = 0, m (NaN: rho)
     spread_rate: float = 0.0  # square lattice: spacing growth, m/s, up to rho
     spread_hold: float = 0.0  # square lattice: seconds at spread_from before it opens
+    eta_s_gather: float = math.nan  # cohesion bound while the root gathers (NaN: eta_s)
 
 
 class FieldBox(NamedTuple):

@@ -172,14 +172,61 @@ class GroundStation:
             )
         raise CommandFailed(f"split rolled back: drones {failed} did not accept ({reasons})")
 
-    async def merge(self, src: int, dst: int) -> Outcome:
+    async def merge(
+        self, src: int, dst: int, poll_s: float = 0.5, margin_s: float = 30.0
+    ) -> Outcome:
+        """SPEC 7: every drone of ``src`` joins ``dst``. With the paper's VF a network
+        farther than rho from the other is first brought to it as one, as the simulator
+        merges (docs/tuning.md): its root relocates toward ``dst``'s root, and the drones
+        join once one of each is within rho. Coverage networks join at once (their
+        members take free sites wherever they arrive). The approach may take twice the
+        distance at the relocation speed, plus ``margin_s``; after that the merge fails
+        with the distance left (the root keeps heading there)."""
         if src == dst:
             raise CommandFailed(f"merge: cannot merge channel {src} into itself")
-        self._root(dst)
-        movers = self.targets(src)
-        if not movers:
+        dst_root = self._root(dst)
+        if not self.targets(src):
             raise CommandFailed(f"merge: channel {src} is not heard")
-        return await self.send_all(movers, Action.MERGE_INTO, channel=dst)
+        detail = await self._approach(src, dst, dst_root, poll_s, margin_s)
+        out = await self.send_all(self.targets(src), Action.MERGE_INTO, channel=dst)
+        out.detail = detail
+        return out
+
+    def _gap(self, src: int, dst: int) -> float:
+        """Shortest distance between a flying drone of ``src`` and one of ``dst``."""
+        here = [s.pos for s in self.members(src) if in_network(s)]
+        there = [s.pos for s in self.members(dst) if in_network(s)]
+        if not here or not there:
+            return 0.0
+        d = np.asarray(here, dtype=float)[:, None, :] - np.asarray(there, dtype=float)[None]
+        return float(np.sqrt((d**2).sum(axis=2)).min())
+
+    async def _approach(
+        self, src: int, dst: int, dst_root: int, poll_s: float, margin_s: float
+    ) -> str:
+        rho = self.config.flown_params().rho
+        gap = self._gap(src, dst)
+        roots = [s for s in self.members(src) if s.role is Role.ROOT and in_network(s)]
+        if self.config.agent.formation != "vf" or gap <= rho or len(roots) != 1:
+            return ""  # in reach already, coverage mode, or no root to carry it: join now
+        goal = next(s.centre for s in self.members(dst) if s.id == dst_root)
+        ack = await self.send(roots[0].id, Action.RELOCATE, point=goal)
+        if not ack.ok:
+            raise CommandFailed(
+                f"merge: root {roots[0].id} of channel {src} refused to approach ({ack.reason})"
+            )
+        budget = 2.0 * gap / self.config.vf.relocate_speed_m_s + margin_s
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + budget
+        while (now := self._gap(src, dst)) > rho:
+            if loop.time() > deadline:
+                raise CommandFailed(
+                    f"merge: channel {src} is still {now:.0f} m from channel {dst} after "
+                    f"{budget:.0f} s (rho {rho:g} m); its root keeps heading for root "
+                    f"{dst_root}: merge again when they meet, or relocate it"
+                )
+            await asyncio.sleep(poll_s)
+        return f"channel {src} brought within {rho:g} m of channel {dst} (from {gap:.0f} m)"
 
     def _root(self, channel: int) -> int:
         roots = [s.id for s in self.members(channel) if s.role is Role.ROOT and in_network(s)]

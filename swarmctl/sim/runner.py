@@ -103,7 +103,7 @@ class Simulation:
         vf = config.vf
         self.swarm = Swarm.deploy(
             initial, config.uav.root_id, config.field_box(), vf.circle_radius_m,
-            Gathering(vf.eta_s_gather, vf.gather_s),
+            Gathering(vf.eta_s_gather, vf.gather_s),  # the bound agents take: vf_params
         )  # fmt: skip
         self.stepper = ALGORITHMS[algorithm](config, [m for _, _, m in streams], self.swarm)
         self.dt = config.sim.dt_s

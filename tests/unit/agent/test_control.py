@@ -74,7 +74,7 @@ HEARD = [
 ME = Own(id=3, channel=0, is_root=False, pos=(300.0, 300.0), centre=(302.0, 298.0))
 
 
-def reference_step(own, heard, root, t):
+def reference_step(own, heard, root, t, params=PARAMS, cohesion_bound=math.nan):
     """node_step on the same situation, built by hand (row 0 = me, then every other row)."""
     rows = [s for s in heard if s.id != own.id]
     ids = np.array([own.id, *(s.id for s in rows)], dtype=np.int64)
@@ -84,9 +84,9 @@ def reference_step(own, heard, root, t):
     cohesion = np.array([0.0, *(s.cohesion for s in rows)])
     alive = np.array([True, *(not (s.flags & NOT_IN_NETWORK) for s in rows)])
     root_centre = root.centre if root.centre is not None else own.centre
-    role = OwnRole(own.is_root, root_centre, root.target)
+    role = OwnRole(own.is_root, root_centre, root.target, cohesion_bound=cohesion_bound)
     heard_rows = Heard(ids, pos, centre, channel, cohesion, alive)
-    return node_step(heard_rows, role, t, PARAMS, BOX, R_COMM)
+    return node_step(heard_rows, role, t, params, BOX, R_COMM)
 
 
 CORNER = ME._replace(pos=(15.0, 590.0), centre=(20.0, 580.0))  # alone, at the fence
@@ -119,6 +119,20 @@ def test_force_update_is_the_cores_node_step(own, root, t, counted):
     )[0]
     assert upd.cohesion == expected_c == ref.cohesion
     assert all(math.isfinite(v) for v in (*upd.velocity, *upd.centre, upd.cohesion))
+
+
+def test_a_member_pulls_with_the_gathering_bound_while_its_root_relocates():
+    params = PARAMS._replace(eta_s=0.3, eta_s_gather=5.0)
+    centre = (280.0, 290.0)
+    holding = force_update(ME, HEARD, RootView(centre, None), 50.0, params, BOX, R_COMM)
+    arrived = force_update(ME, HEARD, RootView(centre, centre), 50.0, params, BOX, R_COMM)
+    away = RootView(centre, (400.0, 290.0))
+    moving = force_update(ME, HEARD, away, 50.0, params, BOX, R_COMM)
+    assert arrived == holding  # a reached target gathers nobody
+    ratio = math.hypot(*moving.f_cohesion) / math.hypot(*holding.f_cohesion)
+    assert ratio == pytest.approx(5.0 / 0.3)  # the same terms, each at the other bound
+    gathered = reference_step(ME, HEARD, away, 50.0, params, cohesion_bound=5.0)
+    assert moving.f_cohesion == tuple(gathered.f_cohesion)  # the core's node_step, bit for bit
 
 
 def test_the_neighbour_count_is_the_rows_the_step_used():

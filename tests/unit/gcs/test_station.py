@@ -342,24 +342,64 @@ def test_relocate_without_a_root_heard():
     run(drones, body)
 
 
-def test_merge_sends_merge_into_to_every_drone_of_src():
-    drones = {
+def two_networks(gap: float) -> dict[int, Drone]:
+    """Channel 0 (root 0) and channel 3 (root 3) on a line, ``gap`` m apart."""
+    east = 200.0 + gap
+    return {
         0: Drone((100.0, 100.0), role=Role.ROOT),
         1: Drone((150.0, 100.0)),
         2: Drone((200.0, 100.0)),
-        3: Drone((400.0, 100.0), channel=3, role=Role.ROOT),
-        4: Drone((450.0, 100.0), channel=3),
+        3: Drone((east, 100.0), channel=3, role=Role.ROOT),
+        4: Drone((east + 50.0, 100.0), channel=3),
     }
 
+
+def test_merge_of_networks_in_reach_sends_merge_into_to_every_drone_of_src():
     async def body(f: Fleet) -> None:
         out = await f.gs.merge(3, 0)
-        assert out.ok and set(out.acks) == {3, 4}
+        assert out.ok and set(out.acks) == {3, 4} and out.detail == ""
         assert sorted((n, c.action, c.channel) for n, c in f.received) == [
             (3, Action.MERGE_INTO, 0),
             (4, Action.MERGE_INTO, 0),
         ]
 
-    run(drones, body)
+    run(two_networks(40.0), body)  # 40 m < rho (57 m): they join at once
+
+
+def test_a_far_network_is_brought_over_by_its_root_and_joins_within_rho():
+    async def body(f: Fleet) -> None:
+        async def fly_when_told() -> None:  # the stubs do what a relocated network does
+            while not f.got(3):
+                await asyncio.sleep(0.02)
+            while f.drones[3].pos[0] - 200.0 > 50.0:
+                for i in (3, 4):
+                    x, y = f.drones[i].pos
+                    f.drones[i].pos = (x - 10.0, y)
+                await f.publish()
+            await f.publish()
+
+        flying = asyncio.create_task(fly_when_told())
+        out = await f.gs.merge(3, 0, poll_s=0.02)
+        await flying
+        assert out.ok and set(out.acks) == {3, 4}
+        assert f.calls() == [(3, Action.RELOCATE, None), (3, Action.MERGE_INTO, 0),
+                             (4, Action.MERGE_INTO, 0)] or f.calls() == [
+            (3, Action.RELOCATE, None), (4, Action.MERGE_INTO, 0), (3, Action.MERGE_INTO, 0)
+        ]  # fmt: skip
+        assert f.got(3)[0].point == (100.0, 100.0)  # toward root 0's centre
+        assert f.drones[3].pos[0] - 200.0 <= 57.0  # joined only once within rho
+        assert out.detail == "channel 3 brought within 57 m of channel 0 (from 300 m)"
+
+    run(two_networks(300.0), body)
+
+
+def test_a_far_network_that_does_not_come_fails_with_the_distance_left():
+    async def body(f: Fleet) -> None:
+        with pytest.raises(CommandFailed, match=r"channel 3 is still 300 m from channel 0"):
+            await f.gs.merge(3, 0, poll_s=0.02, margin_s=-599.5)  # a budget of 0.5 s
+        assert f.calls() == [(3, Action.RELOCATE, None)]  # nobody was told to join
+
+    run(two_networks(300.0), body)
 
 
 def test_merge_refusals_send_nothing():
