@@ -285,6 +285,7 @@ def _run_studies(studies, out_dirs, workers, cluster, resume=False, fresh=False)
     from swarmctl.sim.sweep import open_runner, run_study
 
     total = sum(len(s.run_keys()) for s in studies)
+    kept = _kept_note(total, out_dirs, resumable=not fresh)
     results = []
     with tqdm(total=total, desc="runs", unit="run", file=sys.stderr) as bar:
         try:
@@ -299,18 +300,30 @@ def _run_studies(studies, out_dirs, workers, cluster, resume=False, fresh=False)
                 for study, out_dir in zip(studies, out_dirs, strict=True):
                     summary = run_study(study, out_dir, run, resume, fresh, bar.update)
                     results.append((study, summary))
+        except UserError:
+            raise
         except StudyError as err:
             raise UserError(str(err)) from None
         except OSError as err:
             raise UserError(f"cannot write the study's files ({err})") from None
         except KeyboardInterrupt:
             bar.close()
-            raise UserError(
-                f"interrupted: {bar.n} of {total} runs kept in "
-                f"{', '.join(str(d / 'runs.csv') for d in out_dirs)}"
-                + ("" if fresh else "; --resume runs the rest")
-            ) from None
+            raise UserError(f"interrupted: {kept(bar.n)}") from None
+        except Exception as err:  # a task that failed in a worker, a worker lost
+            bar.close()
+            why = f"{type(err).__name__}: {err}".splitlines()[0]
+            raise UserError(f"the study stopped, a task failed ({why}); {kept(bar.n)}") from None
     return results
+
+
+def _kept_note(total: int, out_dirs, resumable: bool):
+    def kept(n: int) -> str:
+        where = ", ".join(str(d / "runs.csv") for d in out_dirs)
+        return f"{n} of {total} runs kept in {where}" + (
+            "; --resume runs the rest" if resumable else ""
+        )
+
+    return kept
 
 
 @cli.command()

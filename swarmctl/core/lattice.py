@@ -115,8 +115,12 @@ def _better_claims(
     claims[:, :] = 0
     for k in range(ptr[i], ptr[i + 1]):
         j = idx[k]
-        sx = round((centre[j, 0] - ax) / rho)
-        sy = round((centre[j, 1] - ay) / rho)
+        fx = (centre[j, 0] - ax) / rho
+        fy = (centre[j, 1] - ay) / rho
+        if not (abs(fx - kx) <= reach + 1.0 and abs(fy - ky) <= reach + 1.0):
+            continue  # far off the window (or absurd: rounding it could overflow an int)
+        sx = round(fx)
+        sy = round(fy)
         mx = sx - kx
         my = sy - ky
         if abs(mx) > reach or abs(my) > reach:

@@ -78,16 +78,24 @@ def plot_study(study: Study, summary: Sequence[Summary], path: Path) -> None:
                     if k != sweep.x and sweep.combine == "product"
                 )
                 curves.setdefault((s.key[2], s.key[3], others), []).append(s)
+        xs = [s.values[x_col] for pts in curves.values() for s in pts]
+        numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in xs)
+        ticks = list(dict.fromkeys(xs))  # a key of words (circle_phase: locked, free)
         for (alg, events, others), pts in curves.items():
-            pts = sorted(pts, key=lambda s: float(s.values[x_col]))
+            pts = sorted(pts, key=lambda s: ticks.index(s.values[x_col]))
+            if numeric:
+                pts = sorted(pts, key=lambda s: float(s.values[x_col]))
             label = ", ".join([alg, *([events] if len(study.events) > 1 else []), *others])
             style = dict(_STYLE.get(alg, {}))
             if len(study.events) > 1:  # one colour per algorithm, one line style per model
                 style["linestyle"] = _LINES[[e.value for e in study.events].index(events) % 3]
+            x = [float(s.values[x_col]) if numeric else ticks.index(s.values[x_col]) for s in pts]
             ax.errorbar(
-                [float(s.values[x_col]) for s in pts], [s.mean[metric] for s in pts],
+                x, [s.mean[metric] for s in pts],
                 yerr=[s.ci95[metric] for s in pts], capsize=3, label=label, **style,
             )  # fmt: skip
+        if not numeric:
+            ax.set_xticks(range(len(ticks)), [str(t) for t in ticks])
         ax.set_xlabel(sweep.label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel(metric.replace("edr", "event detection ratio").replace("_", " "))

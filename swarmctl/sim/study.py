@@ -10,6 +10,7 @@ process pool or a Dask worker runs (a task per seed would drown in overhead).
 
 from __future__ import annotations
 
+import importlib.metadata
 import itertools
 import math
 import re
@@ -137,13 +138,22 @@ class Study:
         return sorted(out, key=lambda t: -t.cost)  # stable: ties keep the study's order
 
     def identity(self) -> dict[str, Any]:
-        """What the numbers depend on, apart from the seeds: a resumed study must match."""
+        """What the numbers depend on, apart from the seeds: a resumed study must match
+        (the code too: another swarmctl version may give other numbers)."""
         return {
+            "swarmctl": _version(),
             "base": msgspec.to_builtins(self.base),
             "sweeps": [[s.name, [dict(p.values) for p in s.points]] for s in self.sweeps],
             "algorithms": list(self.algorithms),
             "events": [e.value for e in self.events],
         }
+
+
+def _version() -> str:
+    try:
+        return importlib.metadata.version("swarmctl")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
 
 
 def load_study(path: str | Path, base: Config | None = None, seeds: int | None = None) -> Study:
@@ -230,11 +240,13 @@ def _values(path: Path, sweep: str, key: str, spec: list[Value] | RangeSpec) -> 
         if not spec:
             raise StudyError(f"{where}: no values")
         return spec
-    if not (math.isfinite(spec.step) and spec.step > 0) or not spec.stop >= spec.start:
-        raise StudyError(f"{where}: a range needs step > 0 and stop >= start")
-    count = math.floor((spec.stop - spec.start) / spec.step + 1e-9) + 1
-    if count > 10_000:
-        raise StudyError(f"{where}: the range has {count} values (at most 10000)")
+    ends = (spec.start, spec.stop, spec.step)
+    if not all(map(math.isfinite, ends)) or not spec.step > 0 or not spec.stop >= spec.start:
+        raise StudyError(f"{where}: a range needs finite values, step > 0 and stop >= start")
+    span = (spec.stop - spec.start) / spec.step
+    if not span < 10_000:  # also an overflow to inf
+        raise StudyError(f"{where}: the range has more than 10000 values")
+    count = math.floor(span + 1e-9) + 1
     whole = all(float(v).is_integer() for v in (spec.start, spec.step))
     return [
         int(spec.start + k * spec.step) if whole else round(spec.start + k * spec.step, 12)

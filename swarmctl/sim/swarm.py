@@ -67,7 +67,7 @@ class Swarm:
     gathering: Gathering = field(default_factory=Gathering)
     gather_left: np.ndarray = field(default_factory=lambda: np.zeros(0))  # s, per root row
     merging: dict[tuple[int, int], int] = field(default_factory=dict)  # (world, src): dst
-    merge_by_approach: bool = True  # see ``merge``
+    merge_by_approach: bool = False  # see ``merge``: the VF stepper turns it on
 
     def __post_init__(self) -> None:
         if self.gather_left.shape != self.ids.shape:
@@ -168,7 +168,7 @@ class Swarm:
         targets[self.ids[rows] == plan.new_root] = area
         left = self.gather_left[rows]  # both roots gather their networks for a while
         left[np.isin(self.ids[rows], (channel, plan.new_root))] = self.gathering.after_split_s
-        self.merging.pop((world, channel), None)
+        self._call_off(world, channel)  # a split network is not merging any more
         return plan
 
     def merge(self, world: int, src: int, dst: int) -> None:
@@ -190,19 +190,34 @@ class Swarm:
 
     def settle_merges(self, join_m: float) -> None:
         """Before a step: each merging network heads for its destination's root, and
-        joins it once one of its drones is within ``join_m`` of one of the other's."""
+        joins it once one of its drones is within ``join_m`` of one of the other's. A
+        network whose root is gone joins at once (nothing carries it any more); a merge
+        whose destination has no live root left is called off (its root stops)."""
         for (world, src), dst in list(self.merging.items()):
             rows = self.rows_of(world)
             live, channel, pos = self.alive[rows], self.channel[rows], self.pos[rows]
             here, there = pos[live & (channel == src)], pos[live & (channel == dst)]
-            if here.size == 0 or there.size == 0:  # nobody left to merge, or to merge into
-                del self.merging[(world, src)]
-                continue
-            if cKDTree(there).query(here)[0].min() <= join_m:
-                del self.merging[(world, src)]
+            if here.size == 0 or not self._has_root(world, dst):
+                self._call_off(world, src)
+            elif not self._has_root(world, src) or (
+                cKDTree(there).query(here)[0].min() <= join_m
+            ):
+                self._call_off(world, src)
                 self._join(world, src, dst)
             else:
                 self._approach(world, src, dst)
+
+    def _has_root(self, world: int, channel: int) -> bool:
+        rows = self.rows_of(world)
+        return bool((self.is_root[rows] & self.alive[rows] & (self.channel[rows] == channel)).any())
+
+    def _call_off(self, world: int, src: int) -> None:
+        """Forget a pending merge; its root, if any, stops where it is."""
+        if self.merging.pop((world, src), None) is None:
+            return
+        rows = self.rows_of(world)
+        targets = self.target[rows]
+        targets[self.is_root[rows] & (self.channel[rows] == src)] = np.nan
 
     def _approach(self, world: int, src: int, dst: int) -> None:
         rows = self.rows_of(world)
@@ -219,6 +234,9 @@ class Swarm:
         )
         targets = self.target[rows]
         targets[~self.is_root[rows]] = np.nan
+        for key, into in self.merging.items():  # a merge into src now goes into dst
+            if key[0] == world and into == src:
+                self.merging[key] = dst
 
     def _check_inside(self, point: tuple[float, float]) -> None:
         x, y = point

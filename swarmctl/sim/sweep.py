@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import logging
 import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -70,7 +72,8 @@ def open_runner(cluster: str | None, workers: int) -> Iterator[TaskRunner]:
     else:
         # spawn, not fork: a forked child inherits whatever threads the parent runs
         spawn = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=spawn) as pool:
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=spawn, initializer=_no_sigint)
+        try:
 
             def run(tasks: Sequence[Task]) -> Iterator[list[Run]]:
                 futures = [pool.submit(run_task, t) for t in tasks]
@@ -82,6 +85,13 @@ def open_runner(cluster: str | None, workers: int) -> Iterator[TaskRunner]:
                         future.cancel()
 
             yield run
+        finally:  # tasks already running finish in the workers; nothing waits for them
+            pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _no_sigint() -> None:
+    """Workers leave Ctrl-C to the parent, which stops the study and says what it kept."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 @contextlib.contextmanager
@@ -94,11 +104,14 @@ def _dask_runner(cluster: str) -> Iterator[TaskRunner]:
             count = cluster.removeprefix("local:")
             if not count.isdigit() or int(count) < 1:
                 raise StudyError(f"--cluster {cluster}: expected local:K with K >= 1 workers")
-            local = LocalCluster(
-                n_workers=int(count), threads_per_worker=1, processes=True,
-                host="127.0.0.1", scheduler_port=0, dashboard_address=None,
-                silence_logs=logging.ERROR,
-            )  # fmt: skip
+            try:
+                local = LocalCluster(
+                    n_workers=int(count), threads_per_worker=1, processes=True,
+                    host="127.0.0.1", scheduler_port=0, dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )  # fmt: skip
+            except (OSError, RuntimeError, TimeoutError) as err:
+                raise StudyError(f"--cluster {cluster}: cannot start it ({err})") from None
             client = stack.enter_context(Client(stack.enter_context(local)))
         else:
             try:
@@ -155,9 +168,13 @@ def run_study(
             )
         kept = {r.key: r for r in read_runs(runs_path, study)}
     else:
-        identity_path.write_bytes(identity)
+        tmp = identity_path.with_name(IDENTITY + ".tmp")
+        tmp.write_bytes(identity)
+        os.replace(tmp, identity_path)
     columns = run_columns(study)
     tasks = study.tasks(set(kept))
+    if on_runs and kept:
+        on_runs(sum(1 for k in study.run_keys() if k in kept))  # kept from before
     new_file = not runs_path.exists() or runs_path.stat().st_size == 0
     with runs_path.open("a", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, lineterminator="\n")
@@ -243,10 +260,12 @@ def read_runs(path: Path, study: Study) -> list[Run]:
         data = data[: data.rfind(b"\n") + 1]
         with path.open("r+b") as fh:
             fh.truncate(len(data))
-    lines = data.decode("utf-8").splitlines()
-    if not lines:
+    try:
+        rows = list(csv.reader(io.StringIO(data.decode("utf-8"), newline="")))
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise StudyError(f"{path}: not a runs file ({err})") from None
+    if not rows:
         return []
-    rows = list(csv.reader(lines))
     columns = run_columns(study)
     if rows[0] != columns:
         raise StudyError(f"{path}: columns {rows[0]} are not this study's {columns}")

@@ -185,3 +185,25 @@ def test_a_drone_takes_the_age_of_its_network_from_its_root_not_from_the_clock(l
     assert np.linalg.norm(young.f_formation) < 1e-6
     assert old.f_formation[0] / params.eta_a == pytest.approx(params.rho - 20.0)
     assert old.f_formation[1] == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("far", [1e22, -1e22, 1e300])
+def test_a_neighbour_with_an_absurd_centre_claims_no_site(live_coverage, far):
+    """A heard centre so far off that its site number would not fit an integer is ignored
+    (it once indexed outside the claims window), in the open net as in the compact one."""
+    params, box = live_coverage.flown_params(), live_coverage.field_box()
+    mid = ((box.x_min + box.x_max) / 2, (box.y_min + box.y_max) / 2)
+    pos = np.array([(mid[0] + 10.0, mid[1]), mid, (mid[0] + 30.0, mid[1] + 5.0)])  # on site 0
+    centres = pos.copy()
+    ids, channel = np.array([1, 0, 2]), np.zeros(3, dtype=np.int64)
+    cohesion, alive = np.array([39.0, 40.0, 39.0]), np.ones(3, bool)
+    r_comm = live_coverage.uav.comm_range_m
+    for age in (0.0, math.inf):
+        own = OwnRole(False, mid, None, age)
+        clean = node_step(Heard(ids[:2], pos[:2], centres[:2], channel[:2], cohesion[:2],
+                                alive[:2]), own, 100.0, params, box, r_comm)  # fmt: skip
+        centres[2] = (far, far)
+        odd = node_step(Heard(ids, pos, centres, channel, cohesion, alive), own, 100.0,
+                        params, box, r_comm)  # fmt: skip
+        centres[2] = pos[2]
+        assert np.array_equal(odd.centre, clean.centre) and np.isfinite(odd.pos).all()

@@ -96,3 +96,56 @@ def test_coverage_mode_merges_at_once(paper):
     sim.run(sim.t + 10)
     sim.swarm.merge(0, plan.new_root, 0)
     assert (sim.swarm.channel == 0).all() and not sim.swarm.merging
+
+
+def split_apart(wide, count=15):
+    sim = Simulation(wide, "vf", [0])
+    sim.run(200)
+    x, y = sim.swarm.centre[0]
+    plan = sim.swarm.split(0, 0, (x + 1500.0, y), count, wide.uav.comm_range_m)
+    sim.run(sim.t + 900)
+    return sim, plan.new_root
+
+
+def test_an_approach_whose_destination_root_is_lost_is_called_off(wide):
+    sim, new = split_apart(wide)
+    sim.swarm.merge(0, new, 0)
+    sim.run(sim.t + 10)
+    sim.swarm.alive[0] = False  # the destination's root goes silent mid-approach
+    sim.run(sim.t + 5)
+    assert not sim.swarm.merging and np.isnan(sim.swarm.target[new]).all()  # it stops
+    assert (sim.swarm.channel == new).sum() == 15
+
+
+def test_a_network_whose_root_is_lost_on_the_way_joins_at_once(wide):
+    sim, new = split_apart(wide)
+    sim.swarm.merge(0, new, 0)
+    sim.run(sim.t + 10)
+    sim.swarm.alive[new] = False
+    sim.step()
+    assert not sim.swarm.merging
+    assert (sim.swarm.channel[sim.swarm.alive] == 0).all()  # its members follow root 0
+
+
+def test_a_merge_into_a_merging_network_follows_it_into_its_destination(wide):
+    sim, new = split_apart(wide, count=20)
+    swarm = sim.swarm
+    x, y = swarm.centre[new]
+    third = swarm.split(0, new, (x, y + 1200.0), 8, wide.uav.comm_range_m).new_root
+    sim.run(sim.t + 700)
+    swarm.merge(0, third, new)  # third -> new, then new -> 0
+    swarm.merge(0, new, 0)
+    for _ in range(900):
+        if (swarm.channel == 0).all():
+            break
+        sim.step()
+    assert (swarm.channel == 0).all() and swarm.is_root.sum() == 1 and not swarm.merging
+
+
+def test_a_split_during_the_approach_calls_the_merge_off(wide):
+    sim, new = split_apart(wide)
+    sim.swarm.merge(0, new, 0)
+    sim.run(sim.t + 10)
+    x, y = sim.swarm.centre[new]
+    sim.swarm.split(0, new, (x, y + 600.0), 5, wide.uav.comm_range_m)
+    assert not sim.swarm.merging and np.isnan(sim.swarm.target[new]).all()

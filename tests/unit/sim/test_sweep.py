@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import itertools
+import math
 import os
 import re
 import signal
@@ -119,7 +120,17 @@ def test_a_study_expands_ranges_zips_and_products_into_checked_configs(tmp_path)
         ),
         (
             {"sweeps": [{"name": "a", "vary": {"uav.count": {"start": 10, "stop": 5, "step": 1}}}]},
-            "sweep a, uav.count: a range needs step > 0 and stop >= start",
+            "sweep a, uav.count: a range needs finite values, step > 0 and stop >= start",
+        ),
+        (
+            {"sweeps": [{"name": "a", "vary": {"uav.count": {"start": 0, "stop": math.inf,
+                                                             "step": 1}}}]},
+            "sweep a, uav.count: a range needs finite values",
+        ),
+        (
+            {"sweeps": [{"name": "a", "vary": {"uav.count": {"start": 0, "stop": 1e308,
+                                                             "step": 1e-300}}}]},
+            "sweep a, uav.count: the range has more than 10000 values",
         ),
         (
             {
