@@ -245,7 +245,9 @@ def test_the_readmes_example_study_loads(tmp_path):
 
 
 def test_ctrl_c_keeps_the_finished_runs_and_resume_finishes_the_same_study(tmp_path):
-    study = write_study(tmp_path, seeds=40, batch=1, algorithms=["vf"], events=["static"])
+    # 500 runs of a task each: far more than the few it takes to see runs kept, so the
+    # signal lands mid-study even when this test process is slow to look
+    study = write_study(tmp_path, seeds=100, batch=1, algorithms=["vf"], events=["static"])
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     command = [sys.executable, "-m", "swarmctl.cli", "sweep", str(study), "--workers", "2"]
     subprocess.run([*command, "--out", str(whole)], check=True, capture_output=True, timeout=120)
@@ -260,7 +262,7 @@ def test_ctrl_c_keeps_the_finished_runs_and_resume_finishes_the_same_study(tmp_p
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             runs = cut / RUNS
-            if runs.exists() and len(runs.read_text().splitlines()) > 10:
+            if runs.exists() and len(runs.read_text().splitlines()) > 3:
                 break
             time.sleep(0.05)
         os.killpg(proc.pid, signal.SIGINT)
@@ -272,7 +274,23 @@ def test_ctrl_c_keeps_the_finished_runs_and_resume_finishes_the_same_study(tmp_p
     assert proc.returncode == 2, err
     assert "interrupted: " in err and "--resume runs the rest" in err
     kept = len((cut / RUNS).read_text().splitlines()) - 1
-    assert 10 <= kept < 200
+    assert 3 <= kept < 500
     subprocess.run([*command, "--out", str(cut), "--resume"], check=True, capture_output=True,
                    timeout=120)  # fmt: skip
     assert _files(cut) == _files(whole)
+
+
+def test_a_key_of_words_is_plotted_as_categories(tmp_path):
+    from swarmctl.sim.plot import plot_study
+
+    study = load_study(
+        write_study(
+            tmp_path, seeds=2, algorithms=["vf"], events=["static"],
+            sweeps=[{"name": "phase", "vary": {"vf.circle_phase": ["locked", "free"]}}],
+        )
+    )  # fmt: skip
+    with open_runner(None, 1) as run:
+        summary = run_study(study, tmp_path / "out", run)
+    assert [s.values for s in summary] == [("locked",), ("free",)]
+    plot_study(study, summary, tmp_path / "phase.png")
+    assert (tmp_path / "phase.png").read_bytes()[:4] == b"\x89PNG"
