@@ -6,8 +6,10 @@ results go to stdout, progress and diagnostics to stderr.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -287,7 +289,7 @@ def _run_studies(studies, out_dirs, workers, cluster, resume=False, fresh=False)
     total = sum(len(s.run_keys()) for s in studies)
     kept = _kept_note(total, out_dirs, resumable=not fresh)
     results = []
-    with tqdm(total=total, desc="runs", unit="run", file=sys.stderr) as bar:
+    with _interruptible(), tqdm(total=total, desc="runs", unit="run", file=sys.stderr) as bar:
         try:
             with open_runner(cluster, workers or default_workers()) as run:
                 for out_dir in out_dirs:  # once the runner is there: nothing made before
@@ -314,6 +316,23 @@ def _run_studies(studies, out_dirs, workers, cluster, resume=False, fresh=False)
             why = f"{type(err).__name__}: {err}".splitlines()[0]
             raise UserError(f"the study stopped, a task failed ({why}); {kept(bar.n)}") from None
     return results
+
+
+@contextlib.contextmanager
+def _interruptible():
+    """Ctrl-C and SIGTERM stop a study (what it finished is kept), also when it was
+    started with SIGINT ignored, as a background job of a script is."""
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
 
 
 def _kept_note(total: int, out_dirs, resumable: bool):

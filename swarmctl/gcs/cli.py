@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import json
 import math
+import signal
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
@@ -217,7 +218,17 @@ def record(ctx: Context, out: Path, duration: float | None) -> None:
 
     async def job(station):
         click.echo(f"recording to {out}", err=True)
-        await (asyncio.sleep(duration) if duration else asyncio.Event().wait())
+        # Ctrl-C or a supervisor's SIGTERM ends the recording cleanly (also when the
+        # recorder was started with SIGINT ignored, as a background job of a script is)
+        stop, loop = asyncio.Event(), asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        try:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), duration)
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.remove_signal_handler(sig)
 
     try:
         with contextlib.suppress(KeyboardInterrupt):

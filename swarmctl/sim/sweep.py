@@ -164,7 +164,7 @@ def run_study(
         if not identity_path.exists() or identity_path.read_bytes() != identity:
             raise StudyError(
                 f"--resume: {out_dir} holds a different study (its base config, sweeps, "
-                "algorithms or event models differ); choose another folder"
+                "algorithms, event models or swarmctl version differ); choose another folder"
             )
         kept = {r.key: r for r in read_runs(runs_path, study)}
     else:

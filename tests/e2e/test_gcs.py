@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import signal
 import subprocess
 import sys
 import time
@@ -144,3 +145,36 @@ def test_commands_signed_with_a_wrong_key_are_refused_and_nothing_moves(flight, 
     flight.sleep(1.0)
     assert snapshot() == before
     assert sum(a.gossip.counters["refused wrong key"] for a in agents) >= 3
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_the_recorder_stops_cleanly_on_ctrl_c_or_sigterm_even_started_in_the_background(
+    flight, tmp_path, sig
+):
+    """Started with SIGINT ignored (what a background job of a script gets), ``gcs record``
+    still ends on Ctrl-C or a supervisor's SIGTERM, with its file complete."""
+    out = tmp_path / "flight.jsonl"
+    key = flight.fleet.config.fleet.key_file
+    command = [
+        sys.executable, "-m", "swarmctl.cli", "gcs", "--config", str(REPO / "configs/live.yaml"),
+        "--set", f"fleet.key_file={key}", "--set", f"fleet.size={N}",
+        "--connect", flight.fleet.endpoint, "record", "--out", str(out),
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen(
+        command, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )  # fmt: skip
+    try:
+        assert "recording to" in proc.stderr.readline()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and out.read_text().count("\n") < 20:
+            time.sleep(0.2)  # states are being recorded
+        proc.send_signal(sig)
+        assert proc.wait(15) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    lines = out.read_text().splitlines()
+    assert len(lines) >= 20 and all(json.loads(line) for line in lines)  # none torn

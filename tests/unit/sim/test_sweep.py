@@ -257,6 +257,8 @@ def test_ctrl_c_keeps_the_finished_runs_and_resume_finishes_the_same_study(tmp_p
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group, as a terminal's Ctrl-C reaches it
+        # and started with SIGINT ignored, as a script's background job is: still stops
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     try:
         deadline = time.monotonic() + 60
