@@ -148,34 +148,33 @@ def _sweep(spos, scode, height, r2, pair_s, pair_q):
     number of pairs.
     """
     n = scode.size
-    limit = pair_s.size
     m = 0
     q0 = 0
     for s in range(n):
-        x = spos[s, 0]
-        y = spos[s, 1]
         c = scode[s]
-        q = s + 1  # own cell, then the cell above
-        while q < n and scode[q] <= c + 1:
-            dx = x - spos[q, 0]
-            dy = y - spos[q, 1]
-            if m < limit:
-                pair_s[m] = s
-                pair_q[m] = q
-            m += dx * dx + dy * dy <= r2
-            q += 1
+        m = _scan(spos, scode, s, s + 1, c + 1, r2, pair_s, pair_q, m)  # own cell, above
         lo = c + height - 1  # the next column
         while q0 < n and scode[q0] < lo:
             q0 += 1
-        q = q0
-        while q < n and scode[q] <= lo + 2:
-            dx = x - spos[q, 0]
-            dy = y - spos[q, 1]
-            if m < limit:
-                pair_s[m] = s
-                pair_q[m] = q
-            m += dx * dx + dy * dy <= r2
-            q += 1
+        m = _scan(spos, scode, s, q0, lo + 2, r2, pair_s, pair_q, m)
+    return m
+
+
+@njit(cache=True, inline="always")
+def _scan(spos, scode, s, q, last, r2, pair_s, pair_q, m):
+    """Row s against the candidates from q while their code is at most ``last``: each
+    pair within sqrt(r2) appended (branch-free) after the m found so far; the new m."""
+    n = scode.size
+    x = spos[s, 0]
+    y = spos[s, 1]
+    while q < n and scode[q] <= last:
+        dx = x - spos[q, 0]
+        dy = y - spos[q, 1]
+        if m < pair_s.size:
+            pair_s[m] = s
+            pair_q[m] = q
+        m += dx * dx + dy * dy <= r2
+        q += 1
     return m
 
 

@@ -54,6 +54,12 @@ def unusable(config: Config, name: str) -> str | None:
     return None
 
 
+def usable(config: Config) -> list[str]:
+    """Every algorithm ``config`` can run (vf-coverage needs its coverage section): a
+    study's default, the curves of a figure."""
+    return [a for a in ALGORITHMS if unusable(config, a) is None]
+
+
 def comm_graph(swarm: Swarm, r_comm: float, by_id: bool = True) -> Graph:
     """Same-world, same-channel, alive nodes within R_comm (positions); ``by_id=False``
     when the graph only serves the connectivity statistics. (Also serves other ranges.)"""

@@ -16,7 +16,6 @@ from pathlib import Path
 
 from swarmctl.config import Config
 from swarmctl.core.events import EventModel
-from swarmctl.sim.algorithms import ALGORITHMS, unusable
 from swarmctl.sim.study import Study, StudyError, load_study
 from swarmctl.sim.sweep import Summary
 
@@ -27,12 +26,6 @@ FIGURES: dict[int, EventModel] = {
 }
 STUDIES = Path("configs/studies")
 CSV_COLUMNS = ("figure", "sweep", "x", "algorithm", "edr_mean", "edr_ci95", "seeds")
-
-
-def plotted(config: Config) -> list[str]:
-    """The curves of a figure: every algorithm the config can run (vf-coverage needs its
-    coverage section)."""
-    return [a for a in ALGORITHMS if unusable(config, a) is None]
 
 
 def figure_study(figure: int, config: Config, seeds: int, studies: Path = STUDIES) -> Study:

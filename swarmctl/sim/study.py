@@ -22,7 +22,7 @@ import msgspec
 
 from swarmctl.config import Config, ConfigError, load_config, read_yaml_mapping
 from swarmctl.core.events import EventModel
-from swarmctl.sim.algorithms import ALGORITHMS, unusable
+from swarmctl.sim.algorithms import unusable, usable
 from swarmctl.sim.runner import TooLarge, check_size
 
 Value = int | float | str | bool
@@ -215,7 +215,7 @@ def _explain(err: msgspec.ValidationError) -> str:
 
 def _algorithms(path: Path, spec: StudySpec, base: Config) -> tuple[str, ...]:
     if spec.algorithms is None:
-        return tuple(a for a in ALGORITHMS if unusable(base, a) is None)
+        return tuple(usable(base))
     if not spec.algorithms:
         raise StudyError(f"{path}: algorithms: name at least one (or leave the key out)")
     for a in spec.algorithms:

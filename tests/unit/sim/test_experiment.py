@@ -5,7 +5,8 @@ from __future__ import annotations
 import msgspec
 import pytest
 
-from swarmctl.sim.experiment import FIGURES, STUDIES, figure_study, plotted
+from swarmctl.sim.algorithms import usable
+from swarmctl.sim.experiment import FIGURES, STUDIES, figure_study
 from swarmctl.sim.study import StudyError
 from tests.conftest import REPO
 
@@ -27,11 +28,11 @@ def test_each_figure_is_a_study_of_the_papers_three_axes(paper, figure):
 
 
 def test_figures_plot_coverage_mode_only_where_the_config_has_it(paper, live):
-    assert plotted(paper) == ["vf", "vf-coverage", "virfid", "rw", "rw-correlated"]
+    assert usable(paper) == ["vf", "vf-coverage", "virfid", "rw", "rw-correlated"]
     bare = msgspec.structs.replace(live, coverage=None)
-    assert "vf-coverage" not in plotted(bare)
+    assert "vf-coverage" not in usable(bare)
     study = figure_study(11, bare, seeds=2, studies=REPO / STUDIES)
-    assert list(study.algorithms) == plotted(bare)
+    assert list(study.algorithms) == usable(bare)
 
 
 def test_a_figure_study_about_other_events_is_refused(paper, tmp_path):

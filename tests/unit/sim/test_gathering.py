@@ -50,14 +50,18 @@ def test_both_roots_of_a_split_gather_for_gather_s(wide):
     assert (sim.swarm.channel == plan.new_root).sum() == 10
 
 
-def test_a_merge_carries_the_network_over_and_joins_within_rho(wide):
+def split_apart(wide, count=15):
     sim = Simulation(wide, "vf", [0])
     sim.run(200)
-    swarm = sim.swarm
-    x, y = swarm.centre[0]
-    plan = swarm.split(0, 0, (x + 1500.0, y), 15, wide.uav.comm_range_m)
+    x, y = sim.swarm.centre[0]
+    plan = sim.swarm.split(0, 0, (x + 1500.0, y), count, wide.uav.comm_range_m)
     sim.run(sim.t + 900)
-    new = plan.new_root
+    return sim, plan.new_root
+
+
+def test_a_merge_carries_the_network_over_and_joins_within_rho(wide):
+    sim, new = split_apart(wide)
+    swarm = sim.swarm
     swarm.merge(0, new, 0)
     assert (swarm.channel == new).sum() == 15  # not joined yet: far apart
     assert np.allclose(swarm.target[new], swarm.centre[0])  # its root heads for root 0
@@ -74,18 +78,14 @@ def test_a_merge_carries_the_network_over_and_joins_within_rho(wide):
 
 
 def test_a_relocate_calls_off_an_approaching_merge(wide):
-    sim = Simulation(wide, "vf", [0])
-    sim.run(200)
+    sim, new = split_apart(wide)
     swarm = sim.swarm
-    x, y = swarm.centre[0]
-    plan = swarm.split(0, 0, (x + 1500.0, y), 15, wide.uav.comm_range_m)
-    sim.run(sim.t + 900)
-    swarm.merge(0, plan.new_root, 0)
-    elsewhere = (float(swarm.centre[plan.new_root][0]), y + 300.0)
-    swarm.relocate(0, plan.new_root, elsewhere)
+    swarm.merge(0, new, 0)
+    elsewhere = (float(swarm.centre[new][0]), float(swarm.centre[0][1]) + 300.0)
+    swarm.relocate(0, new, elsewhere)
     sim.run(sim.t + 300)
-    assert (swarm.channel == plan.new_root).sum() == 15 and not swarm.merging
-    assert np.allclose(swarm.centre[plan.new_root], elsewhere)
+    assert (swarm.channel == new).sum() == 15 and not swarm.merging
+    assert np.allclose(swarm.centre[new], elsewhere)
 
 
 def test_coverage_mode_merges_at_once(paper):
@@ -96,15 +96,6 @@ def test_coverage_mode_merges_at_once(paper):
     sim.run(sim.t + 10)
     sim.swarm.merge(0, plan.new_root, 0)
     assert (sim.swarm.channel == 0).all() and not sim.swarm.merging
-
-
-def split_apart(wide, count=15):
-    sim = Simulation(wide, "vf", [0])
-    sim.run(200)
-    x, y = sim.swarm.centre[0]
-    plan = sim.swarm.split(0, 0, (x + 1500.0, y), count, wide.uav.comm_range_m)
-    sim.run(sim.t + 900)
-    return sim, plan.new_root
 
 
 def test_an_approach_whose_destination_root_is_lost_is_called_off(wide):
