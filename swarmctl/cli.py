@@ -84,6 +84,12 @@ def cli() -> None:
     type=click.Path(dir_okay=False, path_type=Path),
     help="Write a PNG of seed 0: tracks, circle centres, events detected/missed.",
 )
+@click.option(
+    "--record",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Write the first seed's run as a flight recording (.jsonl, as gcs record "
+    "writes): analyze and replay it like a real flight.",
+)
 def simulate(
     config_path: Path,
     algorithm: str,
@@ -92,6 +98,7 @@ def simulate(
     overrides: tuple[str, ...],
     as_json: bool,
     plot: Path | None,
+    record: Path | None,
 ) -> None:
     """Run the paper's scenario in the batch simulator and report the EDR."""
     from swarmctl.sim.runner import TooLarge, check_size
@@ -102,6 +109,8 @@ def simulate(
         if plot.suffix.lower() != ".png":
             raise UserError(f"--plot {plot}: expected a .png file name")
         _prepare_output(plot, "--plot")  # fail before a long run, not after it
+    if record is not None:
+        _check_record(record)
     if (why := unusable(config, algorithm)) is not None:
         raise UserError(f"--algorithm {algorithm}: {why}")
     seed_list = [config.seed + k for k in range(seeds)]
@@ -109,8 +118,20 @@ def simulate(
         check_size(config, seeds)
     except TooLarge as err:
         raise UserError(str(err)) from None
-    outcome = run(config, algorithm, EventModel(events_model), seed_list)
-    r = outcome.result
+    model = EventModel(events_model)
+    if record is None:
+        outcome = run(config, algorithm, model, seed_list)
+        r = outcome.result
+    else:
+        from swarmctl.sim.record import simulate_recorded
+
+        try:
+            r, recorded = simulate_recorded(
+                config, algorithm, model, seed_list, record, config_path
+            )
+        except ValueError as err:  # the file appeared since _check_record looked
+            raise UserError(f"--record {err}") from None
+        outcome = recorded.outcome  # seed 0 of the run: what --plot draws
     if plot is not None:
         from swarmctl.sim.plot import plot_run
 
@@ -134,16 +155,33 @@ def simulate(
                 }
             )
         )
+    else:
+        n = len(r.seeds)
+        spread = f" +/- {r.edr_ci95:.3f} (95% CI)" if n > 1 else " (one seed: no interval)"
+        click.echo(
+            f"{r.algorithm}, {r.events} events, {n} seed{'s' if n > 1 else ''} "
+            f"({r.seeds[0]}..{r.seeds[-1]}): EDR {r.edr_mean:.3f}{spread}; "
+            f"networks connected in {100 * connected:.1f}% of periods; {r.wall_s:.2f} s"
+        )
+        if plot is not None:
+            click.echo(f"plot: {plot}")
+    if record is not None:
+        click.echo(f"recording: {record}", err=True)  # stdout stays the report
+
+
+def _check_record(path: Path) -> None:
+    """Refuse a --record file that cannot be a new recording, before a long run."""
+    if path.suffix.lower() != ".jsonl":
+        raise UserError(f"--record {path}: expected a .jsonl file name")
+    _prepare_output(path, "--record")
+    try:
+        used = path.stat().st_size > 0
+    except FileNotFoundError:
         return
-    n = len(r.seeds)
-    spread = f" +/- {r.edr_ci95:.3f} (95% CI)" if n > 1 else " (one seed: no interval)"
-    click.echo(
-        f"{r.algorithm}, {r.events} events, {n} seed{'s' if n > 1 else ''} "
-        f"({r.seeds[0]}..{r.seeds[-1]}): EDR {r.edr_mean:.3f}{spread}; "
-        f"networks connected in {100 * connected:.1f}% of periods; {r.wall_s:.2f} s"
-    )
-    if plot is not None:
-        click.echo(f"plot: {plot}")
+    except OSError as err:
+        raise UserError(f"--record {path}: cannot check it ({err.strerror})") from None
+    if used:
+        raise UserError(f"--record {path}: already exists and is not empty; not overwriting")
 
 
 workers_option = click.option(

@@ -9,12 +9,14 @@ Format (``version`` 1)::
 
     {"kind": "header", "version": 1, "fleet": "live", "started": 1717000000.0,
      "config": "configs/live.yaml", "field": [0, 0, 600, 600],
-     "sensing_range_m": 30.0, "comm_range_m": 60.0, "dt_s": 1.0}
+     "sensing_range_m": 30.0, "comm_range_m": 60.0, "dt_s": 1.0, "circle_radius_m": 15.0}
     {"t": 1717000000.21, "msg": ["state.2", 3, 0, "monitor", ...]}
 
 ``t`` is the recorder's wall clock when the message arrived (one clock for every drone);
 ``msg`` is exactly ``messages.to_json(msg)``. JSON has no NaN, so msgspec writes a NaN
 float (an unknown battery) as ``null``; the reader turns such nulls back into NaN.
+``circle_radius_m`` (R_circle, for a map to draw the drones' circles) came later: it is
+optional, so recordings without it still read as version 1.
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ class Header(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     sensing_range_m: Positive
     comm_range_m: Positive
     dt_s: Positive  # dT_m: the analyser's grid step
+    circle_radius_m: Positive | None = None  # R_circle; None in recordings made before it
 
 
 class _Line(msgspec.Struct):
@@ -87,6 +90,7 @@ def header_for(config: Config, config_path: str | Path | None, started: float) -
         sensing_range_m=config.uav.sensing_range_m,
         comm_range_m=config.uav.comm_range_m,
         dt_s=config.sim.dt_s,
+        circle_radius_m=config.vf.circle_radius_m,
     )
 
 

@@ -7,6 +7,7 @@ import itertools
 import math
 import time
 
+import msgspec
 import pytest
 
 from swarmctl.config import load_config
@@ -185,9 +186,26 @@ def test_fsync_at_most_once_per_second(tmp_path, monkeypatch):
 def test_header_from_config():
     cfg = load_config("configs/live.yaml")
     h = header_for(cfg, "configs/live.yaml", 5.0)
-    assert (h.fleet, h.field, h.sensing_range_m, h.comm_range_m, h.dt_s) == (
-        "live", FIELD, 30.0, 60.0, 1.0,
+    assert (h.fleet, h.field, h.sensing_range_m, h.comm_range_m, h.dt_s, h.circle_radius_m) == (
+        "live", FIELD, 30.0, 60.0, 1.0, 15.0,
     )  # fmt: skip
+
+
+OLD_HEADER = ('{"kind":"header","version":1,"fleet":"x","started":0,"config":null,'
+              '"field":[0,0,1,1],"sensing_range_m":1,"comm_range_m":1,"dt_s":1')  # fmt: skip
+
+
+def test_circle_radius_is_optional_and_positive(tmp_path):
+    path = tmp_path / "old.jsonl"
+    path.write_text(OLD_HEADER + "}\n")  # a recording made before the field existed
+    assert read_recording(path).header.circle_radius_m is None
+    path.write_text(OLD_HEADER + ',"circle_radius_m":0}\n')
+    with pytest.raises(ValueError, match="circle_radius_m"):
+        read_recording(path)
+    with pytest.raises(ValueError, match="circle_radius_m"):
+        h = header_for(load_config("configs/live.yaml"), None, 0.0)
+        Recorder.open_with(tmp_path / "new.jsonl", msgspec.structs.replace(h, circle_radius_m=-1))
+    assert not (tmp_path / "new.jsonl").exists()
 
 
 def test_attach_records_what_a_ground_station_hears(tmp_path):
