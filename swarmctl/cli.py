@@ -535,10 +535,19 @@ def launch(
 )
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("demo-out"))
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--web", is_flag=True, help="Serve the live map while it flies; save its picture (map.png)."
+)
+@click.option(
+    "--listen", default="127.0.0.1:8080", show_default=True, metavar="HOST:PORT",
+    help="Where --web serves the map (port 0: a free one).",
+)  # fmt: skip
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object at the end.")
 @live_config_option
 @set_option
-def demo(drones, duration, coverage, out, seed, as_json, config_path, overrides) -> None:
+def demo(
+    drones, duration, coverage, out, seed, web, listen, as_json, config_path, overrides
+) -> None:
     """Fly the whole system on this machine: router, mock fleet, agents, ground station
     and recorder; take off, form, relocate, split, merge, return; then the flight's EDR."""
     import asyncio
@@ -546,9 +555,19 @@ def demo(drones, duration, coverage, out, seed, as_json, config_path, overrides)
 
     from swarmctl.config import ConfigError
     from swarmctl.gcs.demo import coverage_config, run_demo
+    from swarmctl.gcs.web.run import check_free, parse_listen
+    from swarmctl.gcs.web.server import ListenError
     from swarmctl.logs import setup_logging
 
     config = load(config_path, overrides, live=True)
+    try:
+        where = parse_listen(listen) if web else None
+        if where is not None:
+            check_free(where)
+    except ListenError as err:
+        raise UserError(f"--listen: {err}") from None
+    except ValueError as err:
+        raise UserError(str(err)) from None
     duration = duration if duration is not None else 180.0 if coverage else 20.0
     drones = drones if drones is not None else 25 if coverage else 20
     if coverage:
@@ -568,7 +587,9 @@ def demo(drones, duration, coverage, out, seed, as_json, config_path, overrides)
         click.echo(line, err=as_json)
 
     try:
-        result = asyncio.run(run_demo(config, drones, duration, out, seed, say))
+        result = asyncio.run(run_demo(config, drones, duration, out, seed, say, where))
+    except ListenError as err:
+        raise UserError(f"--listen: {err}") from None
     except KeyboardInterrupt:
         click.echo("interrupted: everything stopped", err=True)
         sys.exit(130)

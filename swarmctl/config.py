@@ -20,6 +20,7 @@ from msgspec import Meta
 
 from swarmctl.agent.settings import AgentSettings, FleetSettings
 from swarmctl.core.params import FieldBox, VFParams
+from swarmctl.gcs.web.settings import WebSettings
 from swarmctl.gossip.settings import GossipSettings
 from swarmctl.vehicle.types import LinkOptions
 
@@ -150,6 +151,7 @@ class Config(_Section):
     agent: AgentSettings = msgspec.field(default_factory=AgentSettings)
     link: LinkOptions = msgspec.field(default_factory=LinkOptions)
     gossip: GossipSettings = msgspec.field(default_factory=GossipSettings)
+    web: WebSettings = msgspec.field(default_factory=WebSettings)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -426,4 +428,4 @@ def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Co
     if config.fleet is not None:
         fleet = config.fleet.resolved(path.parent)
         config = msgspec.structs.replace(config, fleet=fleet)
-    return config
+    return msgspec.structs.replace(config, web=config.web.resolved(path.parent))

@@ -4,14 +4,17 @@ wait on and command a LocalFleet from synchronous tests."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import threading
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Iterator
 from typing import TypeVar
 
 import numpy as np
 
+from swarmctl.agent.phases import Phase
+from swarmctl.config import Config
 from swarmctl.gossip.messages import Action, Command
 from swarmctl.local_fleet import LocalFleet
 
@@ -32,6 +35,28 @@ class LoopThread:
     def stop(self) -> None:
         self.loop.call_soon_threadsafe(self.loop.stop)
         self._thread.join(10)
+
+
+@contextlib.contextmanager
+def flying(
+    config: Config, count: int, monitoring_within_s: float | None = None
+) -> Iterator[Flight]:
+    """A LocalFleet of ``count`` drones on its own loop thread, closed on the way out (also
+    after a failure); ``monitoring_within_s``: first wait until every agent monitors."""
+    loop = LoopThread()
+    fleet = LocalFleet(config, count)
+    try:
+        loop.run(fleet.__aenter__(), 60)
+        flight = Flight(loop, fleet)
+        if monitoring_within_s is not None:
+            flight.wait(
+                lambda: all(a.phase is Phase.MONITORING for a in fleet.agents),
+                monitoring_within_s,
+            )
+        yield flight
+    finally:
+        loop.run(fleet.close(), 60)
+        loop.stop()
 
 
 class Flight:

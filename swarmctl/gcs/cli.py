@@ -51,16 +51,25 @@ class Context:
         self.zenoh_file, self.connect, self.mode = zenoh_file, connect, mode
 
     def run(
-        self, job: Callable[..., Awaitable[T]], before_start: Callable[..., None] | None = None
+        self,
+        job: Callable[..., Awaitable[T]],
+        before_start: Callable[..., None] | None = None,
+        key_optional: bool = False,
     ) -> T:
         """Open a ground station, let it hear the swarm, run ``job(station)``, close.
-        ``before_start(node)`` runs before the node subscribes (a recorder misses nothing)."""
+        ``before_start(node)`` runs before the node subscribes (a recorder misses nothing).
+        ``key_optional``: without the fleet key, watch unsigned states only (no commands)."""
         from swarmctl.agent.launch import LaunchError, ZenohOptions, fleet_key
         from swarmctl.gcs.station import CommandFailed, GroundStation, warm_up
         from swarmctl.gossip.node import GossipNode
 
         async def main() -> T:
-            key = fleet_key(self.config)
+            try:
+                key = fleet_key(self.config)
+            except LaunchError:
+                if not key_optional or self.config.gossip.sign_states:
+                    raise
+                key = None
             # the view's kernels load (or compile) before the session opens: on the loop
             # they would block it for ~1 s, and the first view would show states that old
             warm_up(self.config.uav.comm_range_m)
@@ -218,23 +227,86 @@ def record(ctx: Context, out: Path, duration: float | None) -> None:
 
     async def job(station):
         click.echo(f"recording to {out}", err=True)
-        # Ctrl-C or a supervisor's SIGTERM ends the recording cleanly (also when the
-        # recorder was started with SIGINT ignored, as a background job of a script is)
-        stop, loop = asyncio.Event(), asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        try:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), duration)
-        finally:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                loop.remove_signal_handler(sig)
+        await _until_stopped(duration)  # Ctrl-C or SIGTERM ends the recording cleanly
 
     try:
         with contextlib.suppress(KeyboardInterrupt):
             ctx.run(job, before_start=recorder.attach)
     finally:
         recorder.close()
+
+
+@gcs.command()
+@click.option(
+    "--listen",
+    default="127.0.0.1:8080",
+    show_default=True,
+    metavar="HOST:PORT",
+    help="Where the map is served (port 0: a free one). Beyond loopback, commands need "
+    "the token it prints (or web.token_file's).",
+)
+@click.option(
+    "--replay",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Play a recording (gcs record, the demo, simulate --record) instead of the fleet.",
+)
+@click.option("--read-only", is_flag=True, help="Show the fleet; take no command.")
+@click.pass_obj
+def web(ctx: Context, listen: str, replay: Path | None, read_only: bool) -> None:
+    """The live map in the browser: drones, networks, links, detections; commands."""
+    from swarmctl.gcs.web import run as map_run
+    from swarmctl.gcs.web.server import ListenError
+
+    try:
+        where = map_run.parse_listen(listen)
+        token = None if replay else map_run.command_token(ctx.config, where)
+    except ValueError as err:
+        raise UserError(str(err)) from None
+
+    async def serve(server) -> None:
+        try:
+            port = await server.start(where.host, where.port)
+        except ListenError as err:
+            raise UserError(f"--listen: {err}") from None
+        try:
+            click.echo(f"map: {where.url(port)}")
+            if token is not None and ctx.config.web.token_file is None:
+                click.echo(f"token for commands: {token}")
+            await _until_stopped(None)
+        finally:
+            await server.close()
+
+    if replay is not None:
+        from swarmctl.gcs.recording import read_recording
+
+        try:
+            server = map_run.replay_server(read_recording(replay), ctx.config)
+        except ValueError as err:
+            raise UserError(f"--replay {replay}: {err}") from None
+        with contextlib.suppress(KeyboardInterrupt):
+            asyncio.run(serve(server))
+        return
+
+    async def job(station):
+        why = "--read-only" if read_only else None if station.node.signs else "no fleet key"
+        await serve(map_run.live_server(station, ctx.config, token, why))
+
+    with contextlib.suppress(KeyboardInterrupt):
+        ctx.run(job, key_optional=True)
+
+
+async def _until_stopped(duration: float | None) -> None:
+    """Wait for Ctrl-C or a supervisor's SIGTERM (also when started with SIGINT ignored,
+    as a script's background job is), or ``duration`` seconds."""
+    stop, loop = asyncio.Event(), asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), duration)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
 
 
 def open_recorder(path: Path, config: Config, config_path: Path | None = None) -> Recorder:

@@ -10,10 +10,11 @@ simulator's detection code, against events generated for the flight.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import textwrap
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,6 +27,8 @@ from swarmctl.gcs.observe import SwarmView, format_view
 from swarmctl.gcs.recording import Recorder, header_for, read_recording
 from swarmctl.gcs.station import CommandFailed, GroundStation
 from swarmctl.gcs.station import warm_up as station_warm_up
+from swarmctl.gcs.web.browser import BrowserMissing, Camera
+from swarmctl.gcs.web.run import Listen, live_server
 from swarmctl.gossip.messages import Action
 from swarmctl.local_fleet import LocalFleet, grid_extent
 from swarmctl.sim.runner import simulate
@@ -87,6 +90,7 @@ class Mission:
         self.result = DemoResult()
         self._open_recorder, self._recorder = recorder, None
         self.recording_since = math.nan  # monotonic
+        self.after_phase: Callable[[str], None] = lambda name: None  # e.g. the map's picture
 
     def record(self) -> None:
         if self._open_recorder is not None and self._recorder is None:
@@ -113,6 +117,8 @@ class Mission:
         result = PhaseResult(name, ok, detail, time.monotonic() - start)
         self.result.phases.append(result)
         self.say(f"{name:<10} {'ok  ' if ok else 'FAIL'} {detail} ({result.seconds:.0f} s)")
+        if ok:
+            self.after_phase(name)
         if not ok:  # what the station saw when it gave up: the operator's first question
             self.say(textwrap.indent(format_view(self.station.view()), "    "))
         return ok
@@ -309,10 +315,12 @@ async def run_demo(
     out: Path,
     seed: int,
     say: Callable[[str], None],
+    web: Listen | None = None,
 ) -> DemoResult:
     """The scripted mission (``fly``), or on a config flying coverage mode (from
     ``coverage_config``) the coverage-mode flight (``fly_coverage``; ``dwell_s`` is then
-    its recorded window), then the EDR."""
+    its recorded window), then the EDR. ``web``: serve the map there while it flies (read
+    only: the script commands the fleet) and save a picture of it (``map.png``)."""
     out.mkdir(parents=True, exist_ok=True)
     recording = out / "flight.jsonl"
     if recording.exists():
@@ -333,18 +341,20 @@ async def run_demo(
             return rec
 
         mission = Mission(station, fleet.config, say, recorder)
-        try:
-            if coverage:
-                await fly_coverage(mission, drones, dwell_s)
-            else:
-                mission.record()
-                await fly(mission, drones, dwell_s)
-        finally:
-            mission.stop_recording()
+        async with _map_of(mission, web, out, "form" if coverage else "split") as pictures:
+            try:
+                if coverage:
+                    await fly_coverage(mission, drones, dwell_s)
+                else:
+                    mission.record()
+                    await fly(mission, drones, dwell_s)
+            finally:
+                mission.stop_recording()
     result = mission.result
+    result.files.update(pictures)
     result.drones, result.out = drones, str(out)
     try:
-        result.files = evaluate(config, recording, out, seed, result)
+        result.files.update(evaluate(config, recording, out, seed, result))
     except (ValueError, OSError) as err:  # nothing recorded (stopped before any drone was heard)
         result.phases.append(PhaseResult("edr", False, str(err)))
         return result
@@ -356,6 +366,53 @@ async def run_demo(
             f"EDR {result.sim_edr:.3f}"
         )
     return result
+
+
+@contextlib.asynccontextmanager
+async def _map_of(
+    mission: Mission, web: Listen | None, out: Path, shown_after: str
+) -> AsyncIterator[dict[str, str]]:
+    """Serve the live map while the demo flies (``web``), and take its picture once the
+    phase ``shown_after`` has succeeded; yields the files written (``map``)."""
+    files: dict[str, str] = {}
+    if web is None:
+        yield files
+        return
+    server = live_server(mission.station, mission.config, None, "the demo flies its own script")
+    port = await server.start(web.host, web.port)
+    url = web.url(port)
+    mission.say(f"map: {url}")
+    camera = Camera()
+    opening = asyncio.create_task(camera.open(url))  # while the fleet takes off
+    shots: list[asyncio.Task] = []
+
+    async def picture() -> None:
+        path = out / "map.png"
+        try:
+            await opening
+            files["map"] = str(await camera.snap(path))
+        except BrowserMissing as err:
+            mission.say(f"no map picture: {err}")
+        except Exception as err:  # a browser that fails must not fail the flight
+            mission.say(f"no map picture: {type(err).__name__}: {err}")
+
+    def after(name: str) -> None:
+        if name == shown_after and not shots:
+            shots.append(asyncio.create_task(picture()))
+
+    mission.after_phase = after
+    try:
+        yield files
+    finally:
+        if shots:
+            await asyncio.wait(shots, timeout=60)
+        opening.cancel()
+        await asyncio.wait([opening], timeout=10)
+        if opening.done() and not opening.cancelled():
+            opening.exception()  # seen (a missing browser was said when the picture was due)
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(camera.close(), 15)
+        await server.close()
 
 
 def simulated_edr(config: Config, recording: Path, seed: int) -> tuple[float, float]:

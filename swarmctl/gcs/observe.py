@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -66,6 +67,11 @@ def connected(points: np.ndarray, r_comm: float) -> bool:
     return len(set(component_labels(ptr, idx).tolist())) == 1
 
 
+@functools.lru_cache(maxsize=256)
+def flag_names(flags: int) -> tuple[str, ...]:
+    return tuple(str(f.name) for f in Flag if f and flags & f)
+
+
 def observe(states: Sequence[NodeState], now: float, r_comm: float) -> SwarmView:
     drones = [
         DroneRow(
@@ -81,10 +87,16 @@ def observe(states: Sequence[NodeState], now: float, r_comm: float) -> SwarmView
             cx=s.centre[0],
             cy=s.centre[1],
             alt_m=s.alt_m,
-            flags=[f.name for f in Flag if f and s.flags & f],
+            flags=list(flag_names(s.flags)),
         )
         for s in sorted(states, key=lambda s: s.id)
     ]
+    return SwarmView(networks_of(states, r_comm), drones)
+
+
+def networks_of(states: Sequence[NodeState], r_comm: float) -> list[Network]:
+    """Each channel's network: the drones flying it (in_network), its root, whether the
+    communication graph holds it together."""
     networks = []
     for channel in sorted({s.channel for s in states}):
         members = [s for s in states if s.channel == channel and in_network(s)]
@@ -103,7 +115,7 @@ def observe(states: Sequence[NodeState], now: float, r_comm: float) -> SwarmView
                 connected=connected(pos, r_comm),
             )
         )
-    return SwarmView(networks, drones)
+    return networks
 
 
 def format_view(view: SwarmView) -> str:

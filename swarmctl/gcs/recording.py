@@ -90,8 +90,18 @@ def header_for(config: Config, config_path: str | Path | None, started: float) -
         sensing_range_m=config.uav.sensing_range_m,
         comm_range_m=config.uav.comm_range_m,
         dt_s=config.sim.dt_s,
-        circle_radius_m=config.vf.circle_radius_m,
+        circle_radius_m=orbit_radius(config),
     )
+
+
+def orbit_radius(config: Config, coverage: bool | None = None) -> float:
+    """The radius drones circle at: coverage mode's orbit around its lattice sites, else
+    R_circle. ``coverage`` None: as the agents fly (``agent.formation``)."""
+    if coverage is None:
+        coverage = config.agent.formation == "coverage"
+    if coverage and config.coverage is not None:
+        return config.coverage.orbit_radius_m
+    return config.vf.circle_radius_m
 
 
 class Recorder:

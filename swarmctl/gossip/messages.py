@@ -70,11 +70,12 @@ class NodeState(_Message, tag="state.2"):
 
 # a node announcing any of these is not part of the network's forces
 NOT_IN_NETWORK = Flag.LEAVING | Flag.VEHICLE_LINK_LOST | Flag.ON_GROUND
+_NOT_IN_NETWORK = int(NOT_IN_NETWORK)  # plain int: an IntFlag "&" costs a microsecond
 
 
 def in_network(state: NodeState) -> bool:
     """Whether a drone's announced state counts in the network (forces, elections, roots)."""
-    return not (state.flags & NOT_IN_NETWORK)
+    return not (state.flags & _NOT_IN_NETWORK)
 
 
 class RootBeacon(_Message, tag="beacon.1"):

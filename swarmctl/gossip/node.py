@@ -180,6 +180,11 @@ class GossipNode:
         return entry
 
     @property
+    def signs(self) -> bool:
+        """It holds the fleet key (it can sign commands)."""
+        return self._signer is not None
+
+    @property
     def alive(self) -> frozenset[int]:
         """Nodes whose liveliness token is present (their session is up)."""
         return frozenset(self._alive)

@@ -19,11 +19,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from swarmctl.config import Config
 from swarmctl.core.events import EventModel, EventSet, event_detection_ratio
-from swarmctl.gcs.recording import Recorder, header_for
+from swarmctl.gcs.recording import Recorder, header_for, orbit_radius
 from swarmctl.gossip.messages import Detection, NodeState, Role, RootBeacon
 from swarmctl.sim.runner import Outcome, RunResult, Simulation, make_events, simulate
 from swarmctl.sim.swarm import Swarm
@@ -104,7 +105,13 @@ def record_run(
     events = make_events(config, model, sim.event_rngs[0])  # its own stream: as simulate
     watch = _Watch(events, config.uav.sensing_range_m)
     swarm, dt = sim.swarm, sim.dt
-    header = header_for(config, config_path, started=0.0)
+    # the circles drones fly: R_circle, coverage mode's orbit; none for the baselines
+    orbit = orbit_radius(config, coverage=True) if algorithm == "vf-coverage" else (
+        config.vf.circle_radius_m if algorithm == "vf" else None
+    )  # fmt: skip
+    header = msgspec.structs.replace(
+        header_for(config, config_path, started=0.0), circle_radius_m=orbit
+    )
     with Recorder.open_with(path, header) as rec:
         before = swarm.pos.copy()
         vel = np.zeros_like(before)

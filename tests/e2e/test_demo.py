@@ -13,6 +13,7 @@ import pytest
 
 from swarmctl.config import load_config
 from swarmctl.gcs.demo import coverage_config
+from swarmctl.gcs.web.browser import find_chromium
 
 pytestmark = pytest.mark.timeout(600)
 REPO = Path(__file__).resolve().parents[2]
@@ -31,11 +32,14 @@ def swarmctl(*args: str, timeout: float) -> subprocess.CompletedProcess[str]:
 
 
 def test_the_demo_flies_every_phase_and_analyze_agrees(tmp_path):
+    """... with the live map served (--web) and its picture taken after the split."""
     out = tmp_path / "demo"
     result = swarmctl(
-        "demo", "--drones", "12", "--duration", "3", "--out", str(out), "--json", timeout=540
-    )
+        "demo", "--drones", "12", "--duration", "3", "--out", str(out), "--json",
+        "--web", "--listen", "127.0.0.1:0", timeout=540,
+    )  # fmt: skip
     assert result.returncode == 0, result.stderr[-6000:]
+    assert "map: http://127.0.0.1:" in result.stderr
     report = json.loads(result.stdout)
     assert set(report) >= {"phases", "edr", "delivered_edr", "drones", "out"}
     names = [p["name"] for p in report["phases"]]
@@ -45,6 +49,12 @@ def test_the_demo_flies_every_phase_and_analyze_agrees(tmp_path):
     assert 0.0 < report["edr"] <= 1.0 and report["delivered_edr"] <= report["edr"]
     for name in ("recording", "events", "plot"):
         assert Path(report["files"][name]).stat().st_size > 0
+    if find_chromium() is None and not os.environ.get("SWARMCTL_REQUIRE_BROWSER"):
+        assert "no map picture: no Chromium found" in result.stderr
+    else:
+        picture = Path(report["files"]["map"])
+        assert picture == out / "map.png"
+        assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and picture.stat().st_size > 20_000
     again = swarmctl(
         "analyze",
         report["files"]["recording"],

@@ -23,8 +23,7 @@ from swarmctl.config import load_config
 from swarmctl.gossip.keys import Keys
 from swarmctl.gossip.messages import Ack, Action, Command, decode, encode
 from swarmctl.gossip.security import FleetKey, Signer
-from swarmctl.local_fleet import LocalFleet
-from tests.live import Flight, LoopThread
+from tests.live import Flight, flying
 
 pytestmark = pytest.mark.timeout(240)
 REPO = Path(__file__).resolve().parents[2]
@@ -36,16 +35,8 @@ CONFIG = load_config(REPO / "configs" / "live.yaml").with_overrides(
 
 @pytest.fixture(scope="module")
 def flight():
-    loop = LoopThread()
-    fleet = LocalFleet(CONFIG, N)
-    try:
-        loop.run(fleet.__aenter__(), 60)
-        f = Flight(loop, fleet)
-        f.wait(lambda: all(a.phase is Phase.MONITORING for a in fleet.agents), 90)
+    with flying(CONFIG, N, 90) as f:
         yield f
-    finally:
-        loop.run(fleet.close(), 60)
-        loop.stop()
 
 
 def gcs(flight: Flight, *args: str, key_file: str | None = None) -> subprocess.CompletedProcess:

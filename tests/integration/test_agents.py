@@ -26,8 +26,7 @@ from swarmctl.agent.runtime import Phase
 from swarmctl.config import load_config
 from swarmctl.gcs.observe import connected
 from swarmctl.gossip.messages import Action, Flag
-from swarmctl.local_fleet import LocalFleet
-from tests.live import Flight, LoopThread
+from tests.live import Flight, flying
 
 pytestmark = pytest.mark.timeout(240)
 T = TypeVar("T")
@@ -56,14 +55,8 @@ def nearest(points: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def flight() -> Iterator[Flight]:
-    loop = LoopThread()
-    fleet = LocalFleet(CONFIG, N)
-    try:
-        loop.run(fleet.__aenter__(), 60)
-        yield Flight(loop, fleet)
-    finally:
-        loop.run(fleet.close(), 60)
-        loop.stop()
+    with flying(CONFIG, N) as f:
+        yield f
 
 
 def test_ten_drones_take_off_and_form_a_connected_lattice(flight):

@@ -1,0 +1,1 @@
+"""The live map: a web server beside the ground station, and the page it serves."""
