@@ -41,14 +41,26 @@ def _point(text: str, option: str) -> tuple[float, float]:
 class Context:
     def __init__(
         self,
-        config: Config,
         path: Path,
+        overrides: tuple[str, ...],
         zenoh_file: str | None,
         connect: tuple[str, ...],
         mode: str,
     ):
-        self.config, self.config_path = config, path
+        self.config_path, self.overrides = path, overrides
         self.zenoh_file, self.connect, self.mode = zenoh_file, connect, mode
+        self._config: Config | None = None
+
+    @property
+    def config(self) -> Config:
+        """The validated config (with a fleet section), loaded on first use: a command
+        may name another file first (``gcs web --config``)."""
+        if self._config is None:
+            self._config = load(self.config_path, self.overrides, live=True)
+        return self._config
+
+    def use_config(self, path: Path, live: bool = True) -> None:
+        self.config_path, self._config = path, load(path, self.overrides, live=live)
 
     def run(
         self,
@@ -114,8 +126,7 @@ class Context:
 @click.pass_context
 def gcs(ctx, config_path, overrides, zenoh_file, connect, mode) -> None:
     """Watch and command the swarm (signed commands over Zenoh)."""
-    config = load(config_path, overrides, live=True)
-    ctx.obj = Context(config, config_path, zenoh_file, tuple(connect), mode)
+    ctx.obj = Context(config_path, tuple(overrides), zenoh_file, tuple(connect), mode)
 
 
 @gcs.command()
@@ -226,8 +237,8 @@ def record(ctx: Context, out: Path, duration: float | None) -> None:
     recorder = open_recorder(out, ctx.config, ctx.config_path)  # before connecting: fail fast
 
     async def job(station):
-        click.echo(f"recording to {out}", err=True)
-        await _until_stopped(duration)  # Ctrl-C or SIGTERM ends the recording cleanly
+        # Ctrl-C or SIGTERM ends the recording cleanly (said once they are caught)
+        await _until_stopped(duration, lambda: click.echo(f"recording to {out}", err=True))
 
     try:
         with contextlib.suppress(KeyboardInterrupt):
@@ -251,12 +262,23 @@ def record(ctx: Context, out: Path, duration: float | None) -> None:
     help="Play a recording (gcs record, the demo, simulate --record) instead of the fleet.",
 )
 @click.option("--read-only", is_flag=True, help="Show the fleet; take no command.")
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Config file (instead of gcs --config); a replay needs no fleet section.",
+)
 @click.pass_obj
-def web(ctx: Context, listen: str, replay: Path | None, read_only: bool) -> None:
+def web(
+    ctx: Context, listen: str, replay: Path | None, read_only: bool, config_path: Path | None
+) -> None:
     """The live map in the browser: drones, networks, links, detections; commands."""
     from swarmctl.gcs.web import run as map_run
     from swarmctl.gcs.web.server import ListenError
 
+    if config_path is not None or replay is not None:
+        ctx.use_config(config_path or ctx.config_path, live=replay is None)
     try:
         where = map_run.parse_listen(listen)
         token = None if replay else map_run.command_token(ctx.config, where)
@@ -268,11 +290,13 @@ def web(ctx: Context, listen: str, replay: Path | None, read_only: bool) -> None
             port = await server.start(where.host, where.port)
         except ListenError as err:
             raise UserError(f"--listen: {err}") from None
-        try:
+        def ready() -> None:
             click.echo(f"map: {where.url(port)}")
             if token is not None and ctx.config.web.token_file is None:
                 click.echo(f"token for commands: {token}")
-            await _until_stopped(None)
+
+        try:
+            await _until_stopped(None, ready)
         finally:
             await server.close()
 
@@ -295,12 +319,14 @@ def web(ctx: Context, listen: str, replay: Path | None, read_only: bool) -> None
         ctx.run(job, key_optional=True)
 
 
-async def _until_stopped(duration: float | None) -> None:
+async def _until_stopped(duration: float | None, ready: Callable[[], None]) -> None:
     """Wait for Ctrl-C or a supervisor's SIGTERM (also when started with SIGINT ignored,
-    as a script's background job is), or ``duration`` seconds."""
+    as a script's background job is), or ``duration`` seconds. ``ready()`` says the
+    command is up, once the signals are caught: a signal sent on seeing it is not lost."""
     stop, loop = asyncio.Event(), asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    ready()
     try:
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(stop.wait(), duration)

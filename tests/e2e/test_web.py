@@ -156,7 +156,8 @@ def test_a_simulator_run_replays_in_the_same_page(browser, tmp_path):
 
     expected = {m.id: m.pos for t, m in read_recording(path).lines
                 if isinstance(m, NodeState) and t == 40.0}  # fmt: skip
-    with map_server("web", "--replay", str(path)) as url:
+    paper = str(REPO / "configs" / "paper.yaml")  # the run's own config: no fleet section
+    with map_server("web", "--replay", str(path), "--config", paper) as url:
         page = open_map(browser, url)
         assert page.inner_text("#title").startswith("replay of run.jsonl")
         page.click("#play")
@@ -198,14 +199,17 @@ def gcs_status(flight: Flight) -> dict:
 
 
 def confirm(page, expected_text: str, what: str) -> str:
-    """Confirm the dialog (it must say ``expected_text``); the reply line for ``what``."""
-    page.wait_for_selector("#confirm:not([hidden])")
+    """Confirm the dialog (it must say ``expected_text``); the reply it brings, which must
+    be for ``what``."""
+    until(page, "!document.getElementById('confirm').hidden")
     assert expected_text in page.inner_text("#confirm-text")
+    answered = "document.querySelectorAll('#replies li:not(.waiting)').length"
+    before = page.evaluate(f"() => {answered}")
     page.click("#confirm-yes")
-    line = page.wait_for_selector(
-        f"#replies li:not(:has-text('waiting')):has-text('{what}:')", timeout=30_000
-    )
-    return line.inner_text()
+    until(page, f"{answered} > {before}", timeout=30_000)
+    text = page.inner_text("#replies li:not(.waiting)")  # the newest comes first
+    assert text.startswith(f"{what}: "), text
+    return text
 
 
 def test_the_live_map_shows_every_drone_and_network_where_gcs_status_does(browser, flight):
@@ -256,7 +260,7 @@ def test_a_relocate_clicked_on_the_map_moves_the_network_and_a_refusal_shows_why
         page = open_map(browser, url)
         until(page, f"window.swarmMap.frame().drones.length === {N}")
         root = next(d for d in page.evaluate("window.swarmMap.frame()")["drones"] if d["id"] == 0)
-        target = (root["cx"] + 20.0, root["cy"] - 10.0)
+        target = (root["cx"] + 10.0, root["cy"] - 6.0)
         page.click("#relocate")
         click_world(page, *target)
         text = confirm(page, "Relocate network 0 to (", "relocate 0")
@@ -302,3 +306,21 @@ def test_a_read_only_live_map_shows_the_fleet_and_offers_no_command(browser, fli
         )
         assert result["ok"] is False and result["error"] == "refused: read-only (--read-only)"
         assert all(a.phase is Phase.MONITORING for a in flight.fleet.agents)
+
+
+def test_with_a_token_configured_the_page_commands_only_with_it(browser, flight, tmp_path):
+    token = tmp_path / "map.token"
+    token.write_text("a-token-of-this-flight-only\n")
+    with map_server(*gcs_args(flight), "--set", f"web.token_file={token}", "web") as url:
+        page = open_map(browser, url)
+        until(page, f"window.swarmMap.frame().drones.length === {N}")
+        assert page.is_visible("#token")  # the page asks for it
+        page.select_option("#fly-scope", "net")
+        page.click("button.fly[data-action=resume]")
+        text = confirm(page, "RESUME: every drone of network 0?", "resume 0")
+        assert text == "resume 0: REFUSED refused: wrong or missing token", text
+        page.fill("#token", "a-token-of-this-flight-only")
+        page.click("button.fly[data-action=resume]")
+        text = confirm(page, "RESUME: every drone of network 0?", "resume 0")
+        assert text.startswith("resume 0: ok"), text
+        assert page.errors == []

@@ -12,7 +12,7 @@ from swarmctl.cli import cli
 from swarmctl.gcs.recording import Recorder
 from swarmctl.gossip.messages import NodeState, Role
 
-from ...conftest import LIVE_YAML
+from ...conftest import LIVE_YAML, REPO
 
 
 def run(*args: str):
@@ -91,3 +91,10 @@ def test_a_tile_url_the_page_cannot_use_is_refused_at_load(recording):
     ]:
         result = gcs("--set", f"web.tile_url={url}", "web", "--replay", str(recording))
         one_line_error(result, "web: tile_url", why)
+
+
+def test_a_config_named_for_the_map_is_checked_like_any(tmp_path, recording):
+    result = gcs("web", "--replay", str(recording), "--config", str(tmp_path / "none.yaml"))
+    one_line_error(result, "none.yaml")
+    result = gcs("web", "--config", str(REPO / "configs" / "paper.yaml"))  # live: needs a fleet
+    one_line_error(result, "fleet: missing section")

@@ -363,7 +363,8 @@ function confirmThen(text, body, what) {
   $("confirm").hidden = false;
   $("confirm-yes").onclick = async () => {
     $("confirm").hidden = true;
-    const li = document.createElement("li"); li.textContent = `${what}: sent, waiting for the drones…`; $("replies").prepend(li);
+    const li = document.createElement("li"); li.className = "waiting";
+    li.textContent = `${what}: sent, waiting for the drones…`; $("replies").prepend(li);
     const r = await request(body);
     li.remove(); reply(what, r);
   };
