@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 
 import aiohttp
 import pytest
@@ -12,7 +13,7 @@ import pytest
 from swarmctl.gcs.web.run import command_token, frame_settings, live_server, parse_listen
 from swarmctl.gcs.web.server import MapServer
 from swarmctl.gcs.web.sources import LiveSource
-from swarmctl.gossip.messages import Action
+from swarmctl.gossip.messages import Action, Detection
 from tests.unit.gcs.test_station import CONFIG, REFUSE, SILENT, Fleet, fleet_of, lattice
 
 pytestmark = pytest.mark.timeout(30)
@@ -80,6 +81,22 @@ def test_the_page_gets_info_then_frames_of_every_drone_network_and_link():
         assert net == {**net, "channel": 0, "root": 0, "size": 9, "connected": True}
         assert len(f["links"]) == 2 * 12  # the 3 x 3 lattice at 50 m: 12 orthogonal pairs
         assert (f["drones"][3]["x"], f["drones"][3]["y"]) == (300.0, 250.0)
+
+    serve(body)
+
+
+def test_detections_as_delivered_and_the_fleets_command_log_reach_the_page():
+    async def body(page: Page, fleet: Fleet, server: MapServer) -> None:
+        fleet.nodes[4].publish_detection(Detection(4, time.time(), (250.0, 300.0), (260.0, 310.0)))
+        r = await page.ask({"op": "fly", "action": "hold", "channel": 0})
+        assert r["ok"] is True
+        await page.pump_until(lambda: page.frames[-1]["detections"]
+                              and len(page.frames[-1]["log"]) >= 18)  # fmt: skip
+        f = page.frames[-1]
+        assert [(d["node"], d["x"], d["y"]) for d in f["detections"]] == [(4, 260.0, 310.0)]
+        texts = [line["text"] for line in f["log"]]
+        assert {f"-> {i}: hold" for i in range(9)} <= set(texts)
+        assert {f"<- {i}: ok" for i in range(9)} <= set(texts)
 
     serve(body)
 
