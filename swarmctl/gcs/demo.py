@@ -341,7 +341,7 @@ async def run_demo(
             return rec
 
         mission = Mission(station, fleet.config, say, recorder)
-        async with _map_of(mission, web, out, "form" if coverage else "split") as pictures:
+        async with _map_of(mission, web, out, coverage) as pictures:
             try:
                 if coverage:
                     await fly_coverage(mission, drones, dwell_s)
@@ -370,48 +370,57 @@ async def run_demo(
 
 @contextlib.asynccontextmanager
 async def _map_of(
-    mission: Mission, web: Listen | None, out: Path, shown_after: str
+    mission: Mission, web: Listen | None, out: Path, coverage: bool
 ) -> AsyncIterator[dict[str, str]]:
     """Serve the live map while the demo flies (``web``), and take its picture once the
-    phase ``shown_after`` has succeeded; yields the files written (``map``)."""
+    formation to show is there (the split's two networks; coverage mode: the lattice).
+    The picture's headless Chromium runs only from the phase before to the picture: it
+    shares the machine with the fleet, whose setpoints must not starve. Yields the files
+    written (``map``)."""
     files: dict[str, str] = {}
     if web is None:
         yield files
         return
+    open_after, shown_after = ("takeoff", "form") if coverage else ("relocate", "split")
     server = live_server(mission.station, mission.config, None, "the demo flies its own script")
     port = await server.start(web.host, web.port)
     url = web.url(port)
     mission.say(f"map: {url}")
     camera = Camera()
-    opening = asyncio.create_task(camera.open(url))  # while the fleet takes off
-    shots: list[asyncio.Task] = []
+    tasks: dict[str, asyncio.Task] = {}
 
     async def picture() -> None:
         path = out / "map.png"
         try:
-            await opening
+            await tasks["open"]
             files["map"] = str(await camera.snap(path))
         except BrowserMissing as err:
             mission.say(f"no map picture: {err}")
         except Exception as err:  # a browser that fails must not fail the flight
             mission.say(f"no map picture: {type(err).__name__}: {err}")
+        finally:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(camera.close(), 15)
 
     def after(name: str) -> None:
-        if name == shown_after and not shots:
-            shots.append(asyncio.create_task(picture()))
+        if name == open_after:
+            tasks["open"] = asyncio.create_task(camera.open(url))
+        elif name == shown_after and "open" in tasks:
+            tasks["picture"] = asyncio.create_task(picture())
 
     mission.after_phase = after
     try:
         yield files
     finally:
-        if shots:
-            await asyncio.wait(shots, timeout=60)
-        opening.cancel()
-        await asyncio.wait([opening], timeout=10)
-        if opening.done() and not opening.cancelled():
-            opening.exception()  # seen (a missing browser was said when the picture was due)
-        with contextlib.suppress(Exception):
-            await asyncio.wait_for(camera.close(), 15)
+        if "picture" in tasks:
+            await asyncio.wait([tasks["picture"]], timeout=60)
+        elif "open" in tasks:  # the mission stopped before the picture
+            tasks["open"].cancel()
+            await asyncio.wait([tasks["open"]], timeout=10)
+            if not tasks["open"].cancelled() and tasks["open"].done():
+                tasks["open"].exception()  # seen: nothing to say, no picture was due
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(camera.close(), 15)
         await server.close()
 
 

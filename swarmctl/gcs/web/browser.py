@@ -79,7 +79,9 @@ class Camera:
         self._pw = await async_playwright().start()
         self._browser = await self._pw.chromium.launch(**options, timeout=self.timeout_ms)
         self._page = await self._browser.new_page(viewport=VIEWPORT)
-        await self._page.goto(url, timeout=self.timeout_ms)
+        # ?still: one drawing per server frame, no motion between them: the page must not
+        # take the CPU the fleet it watches needs (the demo flies on this same machine)
+        await self._page.goto(f"{url}?still", timeout=self.timeout_ms)
         await until(self._page, MAP_READY, self.timeout_ms / 1000)
 
     async def snap(self, path: Path) -> Path:

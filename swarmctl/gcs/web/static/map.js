@@ -8,6 +8,9 @@ const PALETTE = ["#4e9cff", "#ffb347", "#7bd88f", "#ff6b9a", "#c49bff", "#5fd3d3
 const DETECTION_FADE_S = 120;
 const TRAIL_SAMPLE_S = 1.0;
 const TABLE_ROWS = 200;
+const MAX_FPS = 30;
+// ?still: no motion drawn between server frames, one drawing per frame (pictures, slow machines)
+const STILL = new URLSearchParams(location.search).has("still");
 const MAX_TILES = 300;
 
 const $ = (id) => document.getElementById(id);
@@ -19,7 +22,7 @@ const state = {
   view: null,               // {scale px/m, ox, oy}: screen = (x * scale + ox, oy - y * scale)
   trails: new Map(),        // id -> [[t, x, y], ...]
   selected: null, channel: null, picking: null, nextId: 1,
-  pending: new Map(), ws: null, fps: 0, rendered: 0, received: 0, tiles: new Map(), cost: {},
+  pending: new Map(), ws: null, fps: 0, rendered: 0, dirty: true, lastDraw: -Infinity, received: 0, tiles: new Map(), cost: {},
 };
 
 function colour(channel) { return PALETTE[((channel % PALETTE.length) + PALETTE.length) % PALETTE.length]; }
@@ -28,6 +31,7 @@ function esc(s) { return String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<
 
 // --- view transform -----------------------------------------------------------------------
 function fit() {
+  state.dirty = true;
   const [x0, y0, x1, y1] = state.info.field;
   const w = canvas.clientWidth, h = canvas.clientHeight, pad = 30;
   const scale = Math.min((w - 2 * pad) / (x1 - x0), (h - 2 * pad) / (y1 - y0));
@@ -41,6 +45,7 @@ function resize() {
   canvas.width = Math.round(canvas.clientWidth * dpr);
   canvas.height = Math.round(canvas.clientHeight * dpr);
   ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  state.dirty = true;
   if (state.info && !state.view) fit();
 }
 
@@ -49,7 +54,7 @@ function positions() {
   const f = state.frame, out = new Map();
   if (!f) return out;
   const period = 1 / state.info.rate_hz;
-  const a = Math.min(1, Math.max(0, (performance.now() / 1000 - state.frameAt) / period));
+  const a = STILL ? 1 : Math.min(1, Math.max(0, (performance.now() / 1000 - state.frameAt) / period));
   const before = new Map();
   if (state.prev) for (const d of state.prev.drones) before.set(d.id, d);
   for (const d of f.drones) {
@@ -98,7 +103,7 @@ function drawTiles(w, h) {
     const url = info.tile_url.replace("{z}", z).replace("{x}", tx).replace("{y}", ty);
     let img = state.tiles.get(url);
     if (img) state.tiles.delete(url);  // re-inserted: the map keeps the most recently used
-    else { img = new Image(); img.src = url; }
+    else { img = new Image(); img.onload = () => { state.dirty = true; }; img.src = url; }
     state.tiles.set(url, img);
     while (state.tiles.size > MAX_TILES) state.tiles.delete(state.tiles.keys().next().value);
     if (!img.complete || !img.naturalWidth) continue;
@@ -219,13 +224,19 @@ function timed(name, fn) {
   c.n++; c.ms += ms;
 }
 
+// Drawn only when something changed (a frame, the view) or drones are moving between two
+// frames, and at most MAX_FPS times a second: the map often shares its machine with the
+// fleet it shows (the demo), and a busy core there starves the drones' setpoints.
 function loop(now) {
+  requestAnimationFrame(loop);
+  const moving = !STILL && state.frame && performance.now() / 1000 - state.frameAt < 1 / state.info.rate_hz;
+  if (!(state.dirty || moving) || now - state.lastDraw < 1000 / MAX_FPS - 2) return;
+  state.lastDraw = now; state.dirty = false;
   timed("draw", draw);
   state.rendered++;
   const st = state.fpsWindow || (state.fpsWindow = { t: now, n: 0 });
   st.n++;
   if (now - st.t >= 1000) { state.fps = (st.n * 1000) / (now - st.t); st.t = now; st.n = 0; }
-  requestAnimationFrame(loop);
 }
 
 // --- frames from the server -------------------------------------------------------------------
@@ -238,7 +249,7 @@ function onFrame(f) {
     Math.abs(f.t - state.frame.t) > Math.max(3, 3 * (replay ? replay.speed : 1) / state.info.rate_hz));
   state.jump = false;
   state.prev = jumped ? null : state.frame; state.prevAt = state.frameAt;
-  state.frame = f; state.frameAt = nowS;
+  state.frame = f; state.frameAt = nowS; state.dirty = true;
   if (jumped) state.trails.clear();
   const keep = state.info.trail_s;
   for (const d of f.drones) {
@@ -400,6 +411,7 @@ function onMapClick(px, py) {
     if (dist < bestD) { best = d.id; bestD = dist; }
   }
   state.selected = best;
+  state.dirty = true;
   showSelected();
 }
 
@@ -410,14 +422,14 @@ canvas.addEventListener("mousemove", (e) => {
   if (!drag || !state.view) return;
   const dx = e.offsetX - drag.x, dy = e.offsetY - drag.y;
   if (Math.abs(dx) + Math.abs(dy) > 3) drag.moved = true;
-  if (drag.moved) { state.view.ox += dx; state.view.oy += dy; drag.x = e.offsetX; drag.y = e.offsetY; }
+  if (drag.moved) { state.view.ox += dx; state.view.oy += dy; drag.x = e.offsetX; drag.y = e.offsetY; state.dirty = true; }
 });
 canvas.addEventListener("mouseup", (e) => { if (drag && !drag.moved && state.view) onMapClick(e.offsetX, e.offsetY); drag = null; });
 canvas.addEventListener("wheel", (e) => {
   e.preventDefault();
   if (!state.view) return;
   const k = Math.exp(-e.deltaY * 0.0015), v = state.view;
-  v.ox = e.offsetX - (e.offsetX - v.ox) * k; v.oy = e.offsetY - (e.offsetY - v.oy) * k; v.scale *= k;
+  v.ox = e.offsetX - (e.offsetX - v.ox) * k; v.oy = e.offsetY - (e.offsetY - v.oy) * k; v.scale *= k; state.dirty = true;
 }, { passive: false });
 canvas.addEventListener("dblclick", () => { if (state.info) fit(); });
 window.addEventListener("keydown", (e) => { if (e.key === "Escape") { endPick(); $("confirm").hidden = true; } });
