@@ -331,27 +331,15 @@ async def run_demo(
     rtl_alt = config.agent.layer_altitude(config.agent.layers - 1) + 5.0
     params = {"RTL_RETURN_ALT": rtl_alt}
     station_warm_up(config.uav.comm_range_m)  # agents warm up theirs in LocalFleet
-    async with LocalFleet(config, drones, vehicle_params=params, centred=coverage) as fleet:
-        say(f"{drones} mock PX4 vehicles, {drones} agents and a Zenoh router on 127.0.0.1")
-        station = GroundStation(fleet.observer, fleet.config)
-
-        def recorder() -> Recorder:
-            rec = Recorder.open_with(recording, header_for(fleet.config, None, time.time()))
-            rec.attach(fleet.observer)
-            return rec
-
-        mission = Mission(station, fleet.config, say, recorder)
-        async with _map_of(mission, web, out, coverage) as pictures:
-            try:
-                if coverage:
-                    await fly_coverage(mission, drones, dwell_s)
-                else:
-                    mission.record()
-                    await fly(mission, drones, dwell_s)
-            finally:
-                mission.stop_recording()
-    result = mission.result
-    result.files.update(pictures)
+    camera = await _camera_for(web, say)
+    try:
+        result = await _fly_demo(
+            config, drones, dwell_s, out, recording, params, say, web, camera
+        )
+    finally:
+        if camera is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(camera.close(), 15)
     result.drones, result.out = drones, str(out)
     try:
         result.files.update(evaluate(config, recording, out, seed, result))
@@ -368,59 +356,102 @@ async def run_demo(
     return result
 
 
+async def _fly_demo(
+    config: Config,
+    drones: int,
+    dwell_s: float,
+    out: Path,
+    recording: Path,
+    params: dict[str, float],
+    say: Callable[[str], None],
+    web: Listen | None,
+    camera: Camera | None,
+) -> DemoResult:
+    """The fleet up, the mission flown (recorded, the map served), the fleet down."""
+    coverage = config.agent.formation == "coverage"
+    async with LocalFleet(config, drones, vehicle_params=params, centred=coverage) as fleet:
+        say(f"{drones} mock PX4 vehicles, {drones} agents and a Zenoh router on 127.0.0.1")
+        station = GroundStation(fleet.observer, fleet.config)
+
+        def recorder() -> Recorder:
+            rec = Recorder.open_with(recording, header_for(fleet.config, None, time.time()))
+            rec.attach(fleet.observer)
+            return rec
+
+        mission = Mission(station, fleet.config, say, recorder)
+        async with _map_of(mission, web, out, coverage, camera) as pictures:
+            try:
+                if coverage:
+                    await fly_coverage(mission, drones, dwell_s)
+                else:
+                    mission.record()
+                    await fly(mission, drones, dwell_s)
+            finally:
+                mission.stop_recording()
+    result = mission.result
+    result.files.update(pictures)
+    return result
+
+
+async def _camera_for(web: Listen | None, say: Callable[[str], None]) -> Camera | None:
+    """The map's camera, its Chromium started now: before any drone flies (its start
+    takes the CPU a fleet on this machine needs for its setpoints). None: no picture."""
+    if web is None:
+        return None
+    camera = Camera()
+    try:
+        await camera.start()
+    except Exception as err:  # no browser here: the demo flies without the picture
+        say(f"no map picture: {err if isinstance(err, BrowserMissing) else repr(err)}")
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(camera.close(), 15)
+        return None
+    return camera
+
+
 @contextlib.asynccontextmanager
 async def _map_of(
-    mission: Mission, web: Listen | None, out: Path, coverage: bool
+    mission: Mission, web: Listen | None, out: Path, coverage: bool, camera: Camera | None
 ) -> AsyncIterator[dict[str, str]]:
     """Serve the live map while the demo flies (``web``), and take its picture once the
     formation to show is there (the split's two networks; coverage mode: the lattice).
-    The picture's headless Chromium runs only from the phase before to the picture: it
-    shares the machine with the fleet, whose setpoints must not starve. Yields the files
-    written (``map``)."""
+    Yields the files written (``map``)."""
     files: dict[str, str] = {}
     if web is None:
         yield files
         return
-    open_after, shown_after = ("takeoff", "form") if coverage else ("relocate", "split")
     server = live_server(mission.station, mission.config, None, "the demo flies its own script")
     port = await server.start(web.host, web.port)
     url = web.url(port)
     mission.say(f"map: {url}")
-    camera = Camera()
-    tasks: dict[str, asyncio.Task] = {}
+    opening = asyncio.create_task(camera.open(url)) if camera is not None else None
+    shots: list[asyncio.Task] = []
 
     async def picture() -> None:
         path = out / "map.png"
         try:
-            await tasks["open"]
+            await opening
             files["map"] = str(await camera.snap(path))
-        except BrowserMissing as err:
-            mission.say(f"no map picture: {err}")
         except Exception as err:  # a browser that fails must not fail the flight
             mission.say(f"no map picture: {type(err).__name__}: {err}")
-        finally:
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(camera.close(), 15)
+        with contextlib.suppress(Exception):  # its CPU back to the fleet for the rest
+            await asyncio.wait_for(camera.close(), 15)
 
     def after(name: str) -> None:
-        if name == open_after:
-            tasks["open"] = asyncio.create_task(camera.open(url))
-        elif name == shown_after and "open" in tasks:
-            tasks["picture"] = asyncio.create_task(picture())
+        if name == ("form" if coverage else "split") and opening is not None and not shots:
+            shots.append(asyncio.create_task(picture()))
 
     mission.after_phase = after
     try:
         yield files
     finally:
-        if "picture" in tasks:
-            await asyncio.wait([tasks["picture"]], timeout=60)
-        elif "open" in tasks:  # the mission stopped before the picture
-            tasks["open"].cancel()
-            await asyncio.wait([tasks["open"]], timeout=10)
-            if not tasks["open"].cancelled() and tasks["open"].done():
-                tasks["open"].exception()  # seen: nothing to say, no picture was due
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(camera.close(), 15)
+        if shots:
+            await asyncio.wait(shots, timeout=60)
+        elif opening is not None:  # stopped before the picture
+            opening.cancel()
+            await asyncio.wait([opening], timeout=10)
+            if opening.done() and not opening.cancelled():
+                opening.exception()  # seen: no picture was due
         await server.close()
 
 

@@ -64,13 +64,14 @@ async def until(page, expression: str, timeout_s: float = 20.0) -> None:
 
 class Camera:
     """A headless page kept open on the map, so that a picture is taken the moment it is
-    asked for (starting Chromium takes seconds: a formation may be gone by then)."""
+    asked for. ``start`` launches Chromium (seconds of CPU on every core: do it before
+    the fleet flies), ``open`` shows the map in it."""
 
     def __init__(self, timeout_s: float = 30.0):
         self.timeout_ms = timeout_s * 1000
         self._pw = self._browser = self._page = None
 
-    async def open(self, url: str) -> None:
+    async def start(self) -> None:
         try:
             from playwright.async_api import async_playwright
         except ImportError:
@@ -78,6 +79,10 @@ class Camera:
         options = launch_options()
         self._pw = await async_playwright().start()
         self._browser = await self._pw.chromium.launch(**options, timeout=self.timeout_ms)
+
+    async def open(self, url: str) -> None:
+        if self._browser is None:
+            raise BrowserMissing("the camera's Chromium is not started")
         self._page = await self._browser.new_page(viewport=VIEWPORT)
         # ?still: one drawing per server frame, no motion between them: the page must not
         # take the CPU the fleet it watches needs (the demo flies on this same machine)
