@@ -111,7 +111,7 @@ def tile_server():
             self.wfile.write(picture.getvalue())
 
         def log_message(self, *args) -> None:
-            pass
+            """Quiet: the test reads ``asked``, not a log."""
 
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Tiles)
     thread = threading.Thread(target=server.serve_forever, daemon=True)

@@ -42,8 +42,7 @@ def check_free(listen: Listen) -> None:
             probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             probe.bind((listen.host, listen.port))
     except OSError as err:
-        why = err.strerror or str(err)
-        raise ListenError(f"cannot listen on {listen.host}:{listen.port}: {why}") from None
+        raise ListenError.of(listen.host, listen.port, err) from None
 
 
 def parse_listen(text: str) -> Listen:

@@ -68,11 +68,11 @@ class Fly(_Request, tag="fly"):
 
 
 class Play(_Request, tag="play"):
-    pass
+    """Replays: play on from here (from the start once at the end)."""
 
 
 class Pause(_Request, tag="pause"):
-    pass
+    """Replays: hold the picture where it is."""
 
 
 class Seek(_Request, tag="seek"):
@@ -99,6 +99,10 @@ def is_loopback(host: str) -> bool:
 
 class ListenError(OSError):
     """The map cannot listen where it was asked (in use, not an address of this host)."""
+
+    @classmethod
+    def of(cls, host: str, port: int, err: OSError) -> ListenError:
+        return cls(f"cannot listen on {host}:{port}: {err.strerror or err}")
 
 
 def outcome_reply(out: Outcome) -> dict[str, object]:
@@ -155,8 +159,7 @@ class MapServer:
             await site.start()
         except OSError as err:
             await self._runner.cleanup()
-            why = err.strerror or str(err)
-            raise ListenError(f"cannot listen on {host}:{port}: {why}") from None
+            raise ListenError.of(host, port, err) from None
         sockets = site._server.sockets if site._server else ()  # type: ignore[union-attr]
         port = int(sockets[0].getsockname()[1]) if sockets else port
         if is_loopback(host):  # only this machine's names: a rebound DNS name is refused

@@ -213,16 +213,15 @@ def test_a_page_that_floods_the_server_is_dropped():
     async def body(page: Page, fleet: Fleet, server: MapServer) -> None:
         for _ in range(40):
             await page.ws.send_str('{"op": "seek", "t": 1}')
-        closed = False
-        async def until_closed() -> None:
-            nonlocal closed
-            while (await page.ws.receive()).type not in (
-                aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING
-            ):
-                pass
-            closed = True
-        await asyncio.wait_for(until_closed(), 5)
-        assert closed and server.counters["flooding page dropped"] == 1
+        ends = (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
+
+        async def until_closed() -> bool:
+            while (await page.ws.receive()).type not in ends:
+                continue  # replies and frames sent before the server dropped it
+            return True
+
+        assert await asyncio.wait_for(until_closed(), 5)
+        assert server.counters["flooding page dropped"] == 1
 
     serve(body)
 
