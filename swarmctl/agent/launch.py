@@ -1,8 +1,11 @@
 """Building agents from a config, and running one or many of them in one process.
 
 ``swarmctl agent`` runs one (the companion computer's job); ``swarmctl launch`` runs N as
-tasks of one event loop for mock and SITL fleets. Either way each agent has its own
-vehicle link and its own Zenoh session: agents of one process still meet only over Zenoh.
+tasks of one event loop for mock and SITL fleets. Each agent has its own vehicle link and
+its own identity on the wire; the agents of one process share one Zenoh session and one
+``GossipHub``, so each gossip message is verified and decoded once per process. They
+still meet only over Zenoh: an agent's state reaches its neighbour in the same process
+through the session, as it would reach one on another drone.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from swarmctl.agent.phases import AIRBORNE, Phase
 from swarmctl.agent.runtime import Agent
 from swarmctl.agent.settings import FleetSettings
 from swarmctl.config import Config
-from swarmctl.gossip.node import GossipNode
+from swarmctl.gossip.hub import GossipHub
 from swarmctl.gossip.security import FleetKey
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
 from swarmctl.vehicle.link import open_link
@@ -104,29 +107,23 @@ async def run_agent(agent: Agent) -> None:
 async def start_agents(
     config: Config, ids: Sequence[int], vehicles: Sequence[str], zenoh: ZenohOptions
 ) -> list[Agent]:
-    """Agents for ``ids``, each with its vehicle link and its own zenoh session (not yet
-    started). Everything the operator can get wrong is checked before any session opens."""
+    """Agents for ``ids``, each with its vehicle link, on one shared zenoh session (not yet
+    started). Everything the operator can get wrong is checked before the session opens."""
     if len(ids) != len(vehicles):
         raise LaunchError("one vehicle connection per agent id is needed")
+    if len(set(ids)) != len(ids):
+        raise LaunchError("agent ids repeat: each agent needs an id of its own")
     key, settings, fleet = fleet_key(config), link_settings(config), fleet_of(config)
     warm_up(config.flown_params(), config.field_box(), config.uav.comm_range_m)
     try:
         links = [open_link(vehicle, settings) for vehicle in vehicles]
     except ValueError as err:
         raise LaunchError(str(err)) from None
+    hub = GossipHub(await zenoh.open(), config.gossip, key, fleet_size=fleet.size)
     agents: list[Agent] = []
-    try:
-        for node_id, link, vehicle in zip(ids, links, vehicles, strict=True):
-            gossip = GossipNode(
-                await zenoh.open(), config.gossip, key, node_id, fleet_size=fleet.size
-            )
-            reopen = functools.partial(open_link, vehicle, settings)
-            agents.append(Agent(node_id, link, gossip, config, reopen=reopen))
-    except BaseException:  # nothing half-done: close the sessions already open
-        for agent in agents:
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(agent.gossip.close(), 5.0)
-        raise
+    for node_id, link, vehicle in zip(ids, links, vehicles, strict=True):
+        reopen = functools.partial(open_link, vehicle, settings)
+        agents.append(Agent(node_id, link, hub.node(node_id), config, reopen=reopen))
     return agents
 
 
