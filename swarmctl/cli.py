@@ -436,11 +436,15 @@ def _with(options):
     return wrap
 
 
-def _fly(config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mode, log_json):
-    """Run agents until SIGINT/SIGTERM; user errors as one line."""
+def _fly(
+    config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mode, log_json,
+    processes=1,
+):  # fmt: skip
+    """Run agents (in ``processes`` processes) until SIGINT/SIGTERM; user errors as one line."""
     import asyncio
 
     from swarmctl.agent.launch import AgentsFailed, LaunchError, ZenohOptions, launch
+    from swarmctl.agent.processes import launch_processes
     from swarmctl.logs import setup_logging
 
     config = load(config_path, overrides, live=True)
@@ -452,7 +456,10 @@ def _fly(config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mod
     setup_logging(as_json=log_json)
     zenoh = ZenohOptions(zenoh_file, mode, tuple(connect), tuple(listen))
     try:
-        asyncio.run(launch(config, ids, vehicles, zenoh))
+        if processes > 1:
+            launch_processes(config, ids, vehicles, zenoh, processes, log_json)
+        else:
+            asyncio.run(launch(config, ids, vehicles, zenoh))
     except LaunchError as err:
         raise UserError(str(err)) from None
     except AgentsFailed as err:
@@ -480,6 +487,12 @@ def agent(node_id, vehicle, config_path, overrides, zenoh_file, connect, listen,
 )
 @click.option("--base-port", type=click.IntRange(1, 65535), default=14540, show_default=True)
 @click.option("--first-id", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--processes",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Processes to spread the agents over [default: one per core, at most COUNT].",
+)
 @config_option
 @set_option
 @_with(zenoh_options)
@@ -488,6 +501,7 @@ def launch(
     vehicle_template,
     base_port,
     first_id,
+    processes,
     config_path,
     overrides,
     zenoh_file,
@@ -496,8 +510,13 @@ def launch(
     mode,
     log_json,
 ):
-    """Run COUNT agents in one process (mock and SITL fleets), each on its own vehicle link
-    and Zenoh session."""
+    """Run COUNT agents (mock and SITL fleets), each on its own vehicle link, spread over
+    --processes processes; the agents of one process share one Zenoh session."""
+    from swarmctl.agent.processes import default_processes
+
+    if processes is not None and processes > count:
+        raise UserError(f"--processes {processes}: more processes than agents ({count})")
+    processes = processes or default_processes(count)
     if base_port + count - 1 > 65535:
         raise UserError(f"--base-port {base_port} + --count {count} runs past port 65535")
     ids = list(range(first_id, first_id + count))
@@ -507,9 +526,12 @@ def launch(
         raise UserError(f"--vehicle-template {vehicle_template!r}: {err}") from None
     if count > 1 and len(set(vehicles)) < count:
         raise UserError(f"--vehicle-template {vehicle_template!r}: gives one vehicle for all")
-    if listen and count > 1:
-        raise UserError("--listen: agents of one process cannot share a listen endpoint")
-    _fly(config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mode, log_json)
+    if listen and processes > 1:
+        raise UserError("--listen: the sessions of several processes cannot share an endpoint")
+    _fly(
+        config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mode, log_json,
+        processes,
+    )  # fmt: skip
 
 
 @cli.command()

@@ -15,7 +15,7 @@ import contextlib
 import functools
 import logging
 import signal
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import msgspec
@@ -133,14 +133,18 @@ async def launch(
     vehicles: Sequence[str],
     zenoh: ZenohOptions,
     stop: asyncio.Event | None = None,
+    ready: Callable[[], None] | None = None,
 ) -> None:
-    """Run the agents until ``stop`` is set or SIGINT/SIGTERM arrives."""
+    """Run the agents until ``stop`` is set or SIGINT/SIGTERM arrives; ``ready`` is called
+    once they are built (links parsed, session open)."""
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(ValueError, RuntimeError):  # not the main thread
             loop.add_signal_handler(sig, stop.set)
     agents = await start_agents(config, ids, vehicles, zenoh)
+    if ready is not None:
+        ready()
     tasks = [asyncio.create_task(run_agent(a), name=f"agent {a.node_id}") for a in agents]
     for task in tasks:  # one agent failing must not take the others down
         task.add_done_callback(_report)
