@@ -360,6 +360,7 @@ def _run_studies(studies, out_dirs, workers, cluster, resume=False, fresh=False)
 def _interruptible():
     """Ctrl-C and SIGTERM stop a study (what it finished is kept), also when it was
     started with SIGINT ignored, as a background job of a script is."""
+
     def stop(signum, frame):
         raise KeyboardInterrupt
 

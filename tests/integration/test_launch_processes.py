@@ -18,7 +18,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-import zenoh
 
 from sitl_mock.fleet import FleetConfig
 from sitl_mock.modes import Personality

@@ -149,4 +149,3 @@ def build_frame(
         ],
         "log": list(log[-LOG_SHOWN:]),
     }
-
