@@ -167,16 +167,22 @@ def tracking_velocity(pos: Vec2, orbit: Orbit, gain: float) -> Vec2:
     )
 
 
+_ON_GROUND = int(Flag.ON_GROUND)
+
+
 def separation_velocity(
     own_id: int, pos: Vec2, heard: Sequence[NodeState], min_separation_m: float, gain: float
 ) -> Vec2:
     """Short-range repulsion between actual positions (SPEC 6), from every drone heard,
     whatever its channel: ``gain`` m/s per metre closer than ``min_separation_m``."""
     vx = vy = 0.0
-    for s in heard:
-        if s.id == own_id or s.flags & Flag.ON_GROUND:
+    x, y = pos
+    for s in heard:  # 20 Hz x every drone heard: plain ints and a box test before hypot
+        dx, dy = x - s.pos[0], y - s.pos[1]
+        if abs(dx) >= min_separation_m or abs(dy) >= min_separation_m:
             continue
-        dx, dy = pos[0] - s.pos[0], pos[1] - s.pos[1]
+        if s.id == own_id or s.flags & _ON_GROUND:
+            continue
         d = math.hypot(dx, dy)
         if d >= min_separation_m:
             continue

@@ -75,6 +75,7 @@ class Agent:
         self.cohesion = 0.0
         self.hold_on_exit = True  # run_agent holds an airborne drone when the agent ends
         self.stats = LoopStats()
+        self._late_s = 0.0  # lateness of the force update under way (in its trace)
         self.last_update: ForceUpdate | None = None
         self.errors = 0
         self.op: asyncio.Task[tuple[bool, str]] | None = None  # the running operation
@@ -149,6 +150,7 @@ class Agent:
             if late < 0:  # woke early (cannot happen on a monotonic clock, but be safe)
                 continue
             self.stats.lateness_s.append(late)
+            self._late_s = late
             if late > dt:
                 self.stats.overruns += int(late // dt)
                 due += dt * int(late // dt)
@@ -232,6 +234,7 @@ class Agent:
             ControlTrace(
                 self.node_id, now, self.phase.value, upd.neighbours, upd.f_circle,
                 upd.f_formation, upd.f_cohesion, upd.velocity, self._separation, self._setpoint,
+                self._late_s,
             )
         )  # fmt: skip
 

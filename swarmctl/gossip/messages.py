@@ -128,6 +128,7 @@ class ControlTrace(_Message, tag="trace.1"):
     v_vf: Vec2  # the VF step as a velocity (m/s)
     v_separation: Vec2  # the minimum-separation repulsion (m/s)
     v_setpoint: Vec2  # what was sent, fenced and clamped (m/s)
+    late_s: float = 0.0  # how late this update woke past its dT_m grid point (starved loop)
 
 
 Message = NodeState | RootBeacon | Command | Ack | Detection | ControlTrace
