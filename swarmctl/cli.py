@@ -398,12 +398,19 @@ def _kept_note(total: int, out_dirs, resumable: bool):
     default=None,
     help="Zenoh JSON5 configuration, e.g. configs/zenoh/router.json5.",
 )
-def router(listen: tuple[str, ...], config_path: Path | None) -> None:
+@click.option(
+    "--connect",
+    multiple=True,
+    metavar="ENDPOINT",
+    help="Another router to mesh with, e.g. tcp/10.0.0.2:7447 (repeatable; replaces the "
+    "file's list); retried in the background while it is down.",
+)
+def router(listen: tuple[str, ...], config_path: Path | None, connect: tuple[str, ...]) -> None:
     """Run a Zenoh router for drones and ground stations until SIGINT/SIGTERM."""
     from swarmctl.router import RouterError, serve
 
     try:
-        serve(listen, config_path, click.echo)
+        serve(listen, config_path, click.echo, connect)
     except RouterError as err:
         raise UserError(str(err)) from None
 
