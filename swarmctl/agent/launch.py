@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import json
 import logging
 import signal
 from collections.abc import Sequence
@@ -25,6 +26,7 @@ from swarmctl.config import Config
 from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
+from swarmctl.router import RECONNECT
 from swarmctl.vehicle.link import open_link
 from swarmctl.vehicle.types import LinkSettings
 
@@ -56,6 +58,8 @@ class ZenohOptions:
                 self.file, mode=self.mode, connect=self.connect, listen=self.listen,
                 multicast_scouting=False if not self.file else None,
             )  # fmt: skip
+            if not self.file:  # a router back (or a standby up) is used within ~1 s, not 4 s
+                config.insert_json5("connect/retry", json.dumps(RECONNECT))
             return await ZenohTransport.open(config, OPEN_TIMEOUT_S)
         except TimeoutError:
             raise LaunchError(f"zenoh session did not open within {OPEN_TIMEOUT_S:g} s") from None
