@@ -100,6 +100,7 @@ agent:
 link:
   setpoint_rate_hz: 20
   setpoint_timeout_s: 1.0    # the agent refreshes at 10 Hz; a stuck agent stops the drone in 1 s
+  stop_unused_streams: true  # mock and SITL links are the agent's alone (not on a shared port)
 
 gossip:
   fleet: live

@@ -80,6 +80,11 @@ _STREAMS = (  # message, rate in Hz (None: the telemetry rate)
     (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
 )
 _ARDUPILOT_STREAMS = ((M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2.0),)  # its position estimate
+_UNUSED_STREAMS = (  # never read by the agent: stopped with link.stop_unused_streams
+    M.MAVLINK_MSG_ID_ATTITUDE,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    M.MAVLINK_MSG_ID_VFR_HUD,
+)
 _DEAD_WAKEUPS = 50  # readable with nothing to read this many times in a row: EOF
 # ArduPilot arms (in GUIDED) only with an absolute horizontal position, not dead-reckoning
 # (Copter::ekf_has_absolute_position once armed): EKF_STATUS_REPORT flags
@@ -203,8 +208,9 @@ class PymavlinkLink:
     async def _request_streams(self) -> None:
         """Ask for the rates we need; an autopilot that refuses keeps its defaults."""
         extra = _ARDUPILOT_STREAMS if self._autopilot is Autopilot.ARDUPILOT else ()
-        for msg_id, hz in (*_STREAMS, *extra):
-            interval_us = 1e6 / (hz or self._settings.telemetry_rate_hz)
+        stop = _UNUSED_STREAMS if self._settings.stop_unused_streams else ()
+        for msg_id, hz in (*_STREAMS, *extra, *((m, -1.0) for m in stop)):
+            interval_us = -1.0 if hz == -1.0 else 1e6 / (hz or self._settings.telemetry_rate_hz)
             with contextlib.suppress(CommandDenied, CommandTimeout):
                 await self._command(
                     M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, timeout=1.5

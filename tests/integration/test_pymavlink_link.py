@@ -355,3 +355,39 @@ async def until_true(condition, timeout_s: float) -> None:
     while not condition():
         assert time.monotonic() < deadline
         await asyncio.sleep(0.05)
+
+
+@BOTH
+@pytest.mark.parametrize("stop", [False, True])
+def test_unused_streams_are_stopped_only_when_asked(mock_fleet, settings, personality, stop):
+    """``link.stop_unused_streams``: the autopilot stops ATTITUDE, LOCAL_POSITION_NED and
+    VFR_HUD on this link (the agent never reads them); by default they keep flowing, for a
+    ground station that may share the port."""
+    import msgspec
+    from pymavlink import mavutil
+
+    unused = ("ATTITUDE", "LOCAL_POSITION_NED", "VFR_HUD")
+    ids = [getattr(mavutil.mavlink, f"MAVLINK_MSG_ID_{name}") for name in unused]
+
+    async def main():
+        with mock_fleet(personality) as f:
+            link = open_link(url(f.ports[0]), msgspec.structs.replace(
+                settings, stop_unused_streams=stop))  # fmt: skip
+            try:
+                await link.connect(10)
+                await link.wait_ready(30)
+                read = lambda: f.call(  # noqa: E731
+                    lambda: [f.server.fleet.vehicles[0].schedule.interval_us(m) for m in ids]
+                )
+                deadline = time.monotonic() + (5.0 if stop else 1.5)  # requests run behind
+                while time.monotonic() < deadline and not (stop and set(read()) == {-1}):
+                    await asyncio.sleep(0.1)
+                intervals = read()
+                assert link.latest is not None  # the telemetry the agent reads still flows
+            finally:
+                await link.close()
+        assert all(iv == -1 for iv in intervals) if stop else all(iv > 0 for iv in intervals), (
+            intervals
+        )
+
+    asyncio.run(main())
