@@ -1,7 +1,12 @@
-"""The Zenoh transport: a zenoh session, with callbacks handed over to the event loop.
+"""The Zenoh transport: a zenoh session, with everything it delivers handled on the loop.
 
-Zenoh delivers on its own threads; every callback here only schedules the real work on
-the loop with ``call_soon_threadsafe``, so gossip state is touched by one thread only.
+Samples (states, beacons, detections: thousands a second in a fleet) wait in a zenoh ring
+channel per subscriber and the loop takes them in batches every ``POLL_S``: no Python
+callback per sample on zenoh's threads, so no GIL hand-over per sample (a callback
+subscriber made each put three times dearer and starved a many-agent process's loop).
+Queries and liveliness changes (rare) come as callbacks that only schedule the real work
+on the loop with ``call_soon_threadsafe``. Either way gossip state is touched by one
+thread only.
 """
 
 from __future__ import annotations
@@ -20,6 +25,8 @@ from swarmctl.gossip.transport import Deliver, Handle, Serve, TokenChange
 
 _log = logging.getLogger(__name__)
 PUBLISHERS = 1024  # declared publishers kept per session
+POLL_S = 0.01  # how often the loop takes the samples waiting in the ring channels
+RING = 8192  # samples a subscriber's ring holds (then the oldest go): 8 s of a 200-drone fleet
 
 
 def zenoh_config(
@@ -51,6 +58,8 @@ class ZenohTransport:
         self._pending: deque[tuple[Callable[..., None], tuple[object, ...]]] = deque()
         self._drain_scheduled = False
         self._publishers: OrderedDict[str, zenoh.Publisher] = OrderedDict()
+        self._rings: list[_Ring] = []
+        self._poller: asyncio.Task[None] | None = None
 
     @classmethod
     async def open(cls, config: zenoh.Config, timeout_s: float = 10.0) -> ZenohTransport:
@@ -72,6 +81,7 @@ class ZenohTransport:
 
     def _drain(self) -> None:
         self._drain_scheduled = False  # before popping: a call queued from now on re-arms it
+        self._take_samples()  # what arrived before a token change is handled before it
         pending = self._pending
         while pending and not self._closed:
             fn, args = pending.popleft()
@@ -100,10 +110,32 @@ class ZenohTransport:
         publisher.put(payload)
 
     def subscribe(self, keyexpr: str, deliver: Deliver) -> Handle:
-        def on_sample(sample: zenoh.Sample) -> None:
-            self._later(deliver, str(sample.key_expr), sample.payload.to_bytes())
+        subscriber = self._session.declare_subscriber(keyexpr, zenoh.handlers.RingChannel(RING))
+        ring = _Ring(subscriber, deliver, self._rings)
+        if self._poller is None:
+            self._poller = self._loop.create_task(self._poll(), name="zenoh samples")
+        return ring
 
-        return self._keep(self._session.declare_subscriber(keyexpr, on_sample))
+    async def _poll(self) -> None:
+        while not self._closed:
+            await asyncio.sleep(POLL_S)
+            self._take_samples()
+
+    def _take_samples(self) -> None:
+        for ring in list(self._rings):
+            for _ in range(RING):  # at most one ring's worth: the loop gets its turn
+                if not ring.active:
+                    break
+                try:
+                    sample = ring.subscriber.try_recv()
+                except zenoh.ZError:  # undeclared with its session
+                    break
+                if sample is None:
+                    break
+                try:
+                    ring.deliver(str(sample.key_expr), sample.payload.to_bytes())
+                except Exception:  # one bad delivery must not strand the samples behind it
+                    _log.exception("zenoh sample on %s failed", sample.key_expr)
 
     def serve(self, key: str, serve: Serve) -> Handle:
         def on_query(query: zenoh.Query) -> None:
@@ -163,6 +195,11 @@ class ZenohTransport:
         if self._closed:
             return
         self._closed = True
+        if self._poller is not None:
+            self._poller.cancel()
+            await asyncio.gather(self._poller, return_exceptions=True)
+        for ring in list(self._rings):
+            ring.undeclare()
         for publisher in self._publishers.values():
             with contextlib.suppress(zenoh.ZError):
                 publisher.undeclare()
@@ -186,3 +223,20 @@ class _Declared:
         self._registry.remove(self)
         with contextlib.suppress(zenoh.ZError):  # already gone with its session
             entity.undeclare()  # type: ignore[attr-defined]
+
+
+class _Ring:
+    """A subscriber whose samples wait in a ring channel for the loop's next poll."""
+
+    def __init__(self, subscriber: zenoh.Subscriber, deliver: Deliver, rings: list[_Ring]) -> None:
+        self.subscriber, self.deliver, self._rings = subscriber, deliver, rings
+        self.active = True
+        rings.append(self)
+
+    def undeclare(self) -> None:
+        if not self.active:
+            return
+        self.active = False
+        self._rings.remove(self)
+        with contextlib.suppress(zenoh.ZError):  # already gone with its session
+            self.subscriber.undeclare()
