@@ -46,6 +46,7 @@ from swarmctl.vehicle.types import LandedState, Telemetry, VehicleError
 
 _log = logging.getLogger(__name__)
 LOG_EVERY_S = 10.0
+STAGGER = 0.6180339887  # golden ratio: consecutive ids spread evenly over the period
 
 
 class Agent:
@@ -140,9 +141,12 @@ class Agent:
             self.event(f"{tick.__name__} failed", once_per="tick error", error=repr(err))
 
     async def _force_loop(self) -> None:
-        """Every dT_m on the monotonic clock (a stepped wall clock must not stall it)."""
+        """Every dT_m on the monotonic clock (a stepped wall clock must not stall it), on a
+        grid shifted by a fraction of dT_m picked by the node id: agents sharing one
+        process (``swarmctl launch``) then update one after another across the period
+        instead of all at once, which queued the hundredth ~100 ms behind the first."""
         dt = self.params.dt
-        due = self._mono()
+        due = self._mono() + dt * ((self.node_id * STAGGER) % 1.0)
         while True:
             await asyncio.sleep(min(dt, max(0.0, due - self._mono())))
             now = self._mono()
