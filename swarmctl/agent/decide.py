@@ -103,11 +103,8 @@ TRANSITIONS: dict[tuple[Phase, Phase], str] = {
     (Phase.LANDING, Phase.PILOT): "mode changed by someone else",
     **{(p, Phase.ON_GROUND): "disarmed on the ground" for p in Phase if p in AIRBORNE},
     # (connecting, the connect operation itself waits for the vehicle)
-    **{
-        (p, Phase.LINK_LOST): "vehicle silent"
-        for p in Phase
-        if p not in (Phase.LINK_LOST, Phase.CONNECTING)
-    },
+    **{(p, Phase.LINK_LOST): "vehicle silent" for p in Phase
+       if p not in (Phase.LINK_LOST, Phase.CONNECTING)},
     (Phase.LINK_LOST, Phase.ON_GROUND): "heard again, on the ground",
     (Phase.LINK_LOST, Phase.HOLDING): "heard again, in GUIDED/OFFBOARD or a hold: rejoin",
     (Phase.LINK_LOST, Phase.PILOT): "heard again, in a pilot's mode",
@@ -305,11 +302,7 @@ def _goto(state: AgentState, phase: Phase, mono: float, out: list[Do]) -> AgentS
 
 
 def _start(
-    state: AgentState,
-    op: Op,
-    mono: float,
-    out: list[Do],
-    hold: Hold = Hold.COMMAND,
+    state: AgentState, op: Op, mono: float, out: list[Do], hold: Hold = Hold.COMMAND,
     command: bool = False,
 ) -> AgentState:
     """Start ``op`` (the shell cancels a different one still running), unless the same

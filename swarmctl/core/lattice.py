@@ -152,18 +152,8 @@ def _inside(fence: Fence, ax: float, ay: float, rho_open: float, sx: float, sy: 
 
 @njit(cache=True)
 def _window(
-    kx: float,
-    ky: float,
-    reach: int,
-    own: bool,
-    root_x: float,
-    root_y: float,
-    ax: float,
-    ay: float,
-    rho_open: float,
-    fence: Fence,
-    site_x: np.ndarray,
-    site_y: np.ndarray,
+    kx: float, ky: float, reach: int, own: bool, root_x: float, root_y: float,
+    ax: float, ay: float, rho_open: float, fence: Fence, site_x: np.ndarray, site_y: np.ndarray,
 ) -> int:
     """The sites within ``reach`` steps of (kx, ky) a member may take: inside the fence
     once the net is open, not the root's, and (``own`` False) not (kx, ky) itself.

@@ -290,7 +290,6 @@ def web(
             port = await server.start(where.host, where.port)
         except ListenError as err:
             raise UserError(f"--listen: {err}") from None
-
         def ready() -> None:
             click.echo(f"map: {where.url(port)}")
             if token is not None and ctx.config.web.token_file is None:

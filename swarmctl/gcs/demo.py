@@ -333,7 +333,9 @@ async def run_demo(
     station_warm_up(config.uav.comm_range_m)  # agents warm up theirs in LocalFleet
     camera = await _camera_for(web, say)
     try:
-        result = await _fly_demo(config, drones, dwell_s, out, recording, params, say, web, camera)
+        result = await _fly_demo(
+            config, drones, dwell_s, out, recording, params, say, web, camera
+        )
     finally:
         if camera is not None:
             with contextlib.suppress(Exception):

@@ -199,7 +199,9 @@ class Swarm:
             here, there = pos[live & (channel == src)], pos[live & (channel == dst)]
             if here.size == 0 or not self._has_root(world, dst):
                 self._call_off(world, src)
-            elif not self._has_root(world, src) or (cKDTree(there).query(here)[0].min() <= join_m):
+            elif not self._has_root(world, src) or (
+                cKDTree(there).query(here)[0].min() <= join_m
+            ):
                 self._call_off(world, src)
                 self._join(world, src, dst)
             else:

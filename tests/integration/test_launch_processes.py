@@ -9,7 +9,6 @@ from __future__ import annotations
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -27,35 +26,17 @@ from swarmctl.gossip.hub import GossipHub
 from swarmctl.gossip.security import FleetKey
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
 from swarmctl.local_fleet import mock_origin
-from tests.integration.test_agent_process import REPO, live_config, router  # noqa: F401
+from tests.integration.test_agent_process import (  # noqa: F401 - fixtures
+    REPO,
+    consecutive_udp_ports,
+    live_config,
+    router,
+)
 from tests.live import LoopThread
 
 pytestmark = pytest.mark.timeout(240)
 N = 4
 UP = re.compile(r"agents (\d+)-(\d+): process (\d+) up")
-
-
-def free_udp_block(count: int) -> int:
-    """A base port with ``count`` free UDP ports above it on 127.0.0.1."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            base = probe.getsockname()[1]
-        if base + count > 65535:
-            continue
-        socks = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no block of free UDP ports")
 
 
 class Stderr:
@@ -88,7 +69,7 @@ class Stderr:
 @pytest.fixture
 def mock_fleet(live_config: Path) -> Iterator[FleetThread]:  # noqa: F811
     origin = mock_origin(load_config(live_config))
-    base = free_udp_block(N)
+    base = consecutive_udp_ports(N)
     fleet = FleetThread(MockServer(FleetConfig(N, Personality.PX4, origin), base_port=base))
     fleet.start()
     try:
@@ -199,7 +180,7 @@ def _state(pid: int) -> str:
 def test_a_slice_that_cannot_start_stops_the_launch_with_one_line(
     live_config: Path,  # noqa: F811
 ):
-    dead = f"tcp/127.0.0.1:{free_udp_block(1)}"  # nobody listens there: no router
+    dead = f"tcp/127.0.0.1:{consecutive_udp_ports(1)}"  # nobody listens there: no router
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     result = subprocess.run(
         launch_command(live_config, 14540, dead), capture_output=True, text=True,
@@ -209,3 +190,21 @@ def test_a_slice_that_cannot_start_stops_the_launch_with_one_line(
     error = [line for line in result.stderr.splitlines() if line.startswith("Error:")]
     assert len(error) == 1 and "cannot open a zenoh session" in error[0], result.stderr
     assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--count", "2", "--processes", "3"], "--processes 3: more processes than agents (2)"),
+        (["--count", "4", "--processes", "2", "--listen", "tcp/127.0.0.1:9"],
+         "--listen: the sessions of several processes cannot share an endpoint"),
+        (["--count", "2", "--processes", "0"], "--processes"),
+    ],
+)  # fmt: skip
+def test_launch_options_are_checked_before_anything_starts(live_config, args, expected):  # noqa: F811
+    from click.testing import CliRunner
+
+    from swarmctl.cli import cli
+
+    result = CliRunner().invoke(cli, ["launch", "--config", str(live_config), *args])
+    assert result.exit_code == 2 and expected in result.output, result.output

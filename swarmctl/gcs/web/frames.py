@@ -149,3 +149,4 @@ def build_frame(
         ],
         "log": list(log[-LOG_SHOWN:]),
     }
+

@@ -101,7 +101,9 @@ def live_server(
         "circle_radius_m": orbit_radius(config),
     }
     source = LiveSource(station, frame_settings(config))
-    return MapServer(source, info, rate_hz=config.web.rate_hz, token=token, read_only=read_only)
+    return MapServer(
+        source, info, rate_hz=config.web.rate_hz, token=token, read_only=read_only
+    )
 
 
 def replay_server(recording: Recording, config: Config) -> MapServer:
