@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import gc
 import json
 import logging
 import signal
@@ -149,6 +150,8 @@ async def launch(
     agents = await start_agents(config, ids, vehicles, zenoh)
     if ready is not None:
         ready()
+    gc.collect()  # what start-up built (modules, kernels, agents) stays: the collector's
+    gc.freeze()  # full passes then walk only what flying allocates, not ~10^6 old objects
     tasks = [asyncio.create_task(run_agent(a), name=f"agent {a.node_id}") for a in agents]
     for task in tasks:  # one agent failing must not take the others down
         task.add_done_callback(_report)
