@@ -12,7 +12,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-from scipy.spatial import cKDTree
 
 from swarmctl.core.network import Refused, SplitPlan, apply_split, merge_channels, plan_split
 from swarmctl.core.params import FieldBox
@@ -193,6 +192,10 @@ class Swarm:
         joins it once one of its drones is within ``join_m`` of one of the other's. A
         network whose root is gone joins at once (nothing carries it any more); a merge
         whose destination has no live root left is called off (its root stops)."""
+        # imported here, not at the top: `swarmctl agent` imports this module (through
+        # swarmctl.cli) and never merges, and scipy costs it 0.3 s and 22 MiB at start
+        from scipy.spatial import cKDTree
+
         for (world, src), dst in list(self.merging.items()):
             rows = self.rows_of(world)
             live, channel, pos = self.alive[rows], self.channel[rows], self.pos[rows]

@@ -5,7 +5,11 @@ serial); reading is event-driven on the asyncio loop (``add_reader`` on the link
 descriptor), so one process can drive many vehicles without a thread each. MAVLink 2
 only: importing this module sets ``MAVLINK20`` for the whole process before pymavlink is
 imported (pymavlink itself sets it the moment it hears a MAVLink 2 packet, so this only
-removes a race; a process-wide side effect, on purpose and only here).
+removes a race; a process-wide side effect, on purpose and only here). For the same
+reason, unless the environment names one, the dialect is ``ardupilotmega`` (it has every
+message either autopilot sends that this adapter reads) rather than pymavlink's default
+``all``, which costs an agent 60 ms and 7 MiB more at start; messages only ``all`` knows
+arrive as ``UNKNOWN_<id>`` and are ignored, as they were.
 
 The agent talks as the vehicle's system id with the onboard computer's component id
 (191), distinct from the autopilot's (1). Leaving velocity control always streams zero
@@ -48,7 +52,8 @@ from swarmctl.vehicle.types import (
 )
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # must see MAVLINK20 first
+os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")  # not "all": see the docstring
+from pymavlink import mavutil  # must see MAVLINK20 and MAVLINK_DIALECT first
 
 M = mavutil.mavlink
 _log = logging.getLogger(__name__)
@@ -234,7 +239,17 @@ class PymavlinkLink:
             if self._stranded_in_offboard() and self._clock() > next_hold:
                 next_hold = self._clock() + 2.0
                 self._spawn(self._leave_stale_offboard())
-            await asyncio.sleep(0.1)
+            await self._until_ready(0.1)
+
+    async def _until_ready(self, timeout_s: float) -> None:
+        """Wait at most ``timeout_s``, less if a message makes the vehicle ready: a start
+        ends when the last missing message arrives, not at the next tick of a poll."""
+        try:
+            await self._waiters.until(lambda: not self._not_ready(), timeout_s, "ready")
+        except CommandTimeout:
+            return
+        except LinkLost:  # closed or lost: wait as a poll does, wait_ready's checks say why
+            await asyncio.sleep(timeout_s)
 
     def _not_ready(self) -> list[str]:
         """What keeps the vehicle from arming in the mode the agent flies. ArduCopter's
