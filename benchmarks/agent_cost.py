@@ -1,8 +1,9 @@
 """One agent on a companion computer: start-up time, steady CPU and memory of one
 ``swarmctl agent`` process flying one vehicle.
 
-    python benchmarks/agent_cost.py [--repeats 3] [--window 30] [--windows 3]
-                                    [--personality px4|arducopter] [--quick] [--append]
+    PYTHONPATH=. python benchmarks/agent_cost.py [--repeats 3] [--window 30] [--windows 3]
+                                                 [--personality px4|arducopter] [--quick]
+                                                 [--append]
 
 Everything runs as separate processes, as on a drone: a Zenoh router (``swarmctl router``
 on a free 127.0.0.1 port), one sitl_mock vehicle (``python -m sitl_mock``, position
@@ -23,14 +24,14 @@ estimate usable at once: ``--ekf-settle 0``, so the time measured is the agent's
     /proc/PID/stat utime + stime over wall time (100% = one core), per thread from
     /proc/PID/task, VmRSS, VmHWM and threads from /proc/PID/status; and a window on the
     ground (the last warm start, before take-off is asked of it: none is);
-  * memory: what takes the RSS, two ways: each dependency imported alone in a fresh
-    interpreter (VmRSS after the import minus a bare interpreter's), and the running
-    agent's /proc/PID/smaps grouped by the file each mapping comes from (shared
+  * memory: what takes the RSS, two ways: the agent's dependencies loaded one after the
+    other in its order in a fresh interpreter (what each adds to VmRSS; CHAIN), and the
+    running agent's /proc/PID/smaps grouped by the file each mapping comes from (shared
     libraries: numba's LLVM, zenoh's Rust core, numpy's and scipy's BLAS) plus its
     anonymous memory (the Python heap and the allocators').
 
-Prints markdown tables; ``--append`` adds a dated section to BENCHMARKS.md. The machine is
-shared: ``--quick`` (2 repeats, one 15 s window) for development.
+Prints markdown tables; ``--append`` adds a dated section at the top of BENCHMARKS.md. The
+machine is shared: ``--quick`` (2 repeats, one 15 s window) for development.
 """
 
 from __future__ import annotations
@@ -493,7 +494,7 @@ def main() -> None:
     ap.add_argument("--ground-window", type=float, default=20.0, help="window on the ground, s")
     ap.add_argument("--personality", choices=("px4", "arducopter"), default="px4")
     ap.add_argument("--quick", action="store_true", help="2 repeats, one 15 s window")
-    ap.add_argument("--append", action="store_true", help="append the report to BENCHMARKS.md")
+    ap.add_argument("--append", action="store_true", help="add the report to BENCHMARKS.md")
     ap.add_argument("--probe", nargs=3, metavar=("PORT", "ENDPOINT", "CONFIG"),
                     help=argparse.SUPPRESS)  # fmt: skip
     args = ap.parse_args()
@@ -623,8 +624,10 @@ def main() -> None:
         title = (f"\n## One agent on a companion computer (`python benchmarks/agent_cost.py"
                  f"{''.join(' ' + a for a in sys.argv[1:] if a != '--append')}`, "
                  f"{time.strftime('%Y-%m-%d')})\n\n")  # fmt: skip
-        with (REPO / "BENCHMARKS.md").open("a") as f:
-            f.write(title + "\n".join(report) + "\n")
+        bench = REPO / "BENCHMARKS.md"  # newest first: before the first section
+        text = bench.read_text()
+        at = text.find("\n## ") + 1 or len(text)
+        bench.write_text(text[:at] + title.lstrip("\n") + "\n".join(report) + "\n\n" + text[at:])
 
 
 if __name__ == "__main__":

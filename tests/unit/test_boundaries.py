@@ -46,3 +46,12 @@ def test_the_agents_decisions_do_no_io_and_its_operations_do_not_import_its_shel
     assert not pulled(decide, ("asyncio", "zenoh", "pymavlink", "mavsdk", "swarmctl.gossip.node",
                                "swarmctl.vehicle.link", "swarmctl.agent.runtime"))  # fmt: skip
     assert not pulled(loaded_by("swarmctl.agent.operations"), ("swarmctl.agent.runtime",))
+
+
+def test_the_agent_command_loads_nothing_it_does_not_fly_with():
+    # each of these costs a companion computer start-up time and RSS (docs/agent.md,
+    # "One agent on a companion computer: cost"); pymavlink's `all` dialect is its default
+    heavy = ("scipy.spatial", "scipy.stats", "matplotlib", "pymavlink.dialects.v20.all",
+             "mavsdk", "dask", "aiohttp", "tqdm")  # fmt: skip
+    agent = "swarmctl.cli, swarmctl.agent.launch, swarmctl.vehicle.pymavlink_link"
+    assert not pulled(loaded_by(agent), heavy)
