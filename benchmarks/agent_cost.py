@@ -359,26 +359,25 @@ def probe(port: int, endpoint: str, config_path: str) -> dict[str, tuple[float, 
     from swarmctl.agent import launch
     from swarmctl.agent.control import warm_up
     from swarmctl.cli_common import load
-    from swarmctl.gossip.node import GossipNode
-    from swarmctl.vehicle.link import open_link
+    from swarmctl.vehicle import pymavlink_link  # noqa: F401 - open_link imports it on use
 
-    t["import the agent (launch, runtime, gossip, vehicle)"] = time.perf_counter()
+    t["import the agent (launch, runtime, gossip, vehicle, pymavlink)"] = time.perf_counter()
     overrides = ("agent.auto_takeoff=false", "fleet.size=1")
     config = load(Path(config_path), overrides, live=True)
-    key, settings = launch.fleet_key(config), launch.link_settings(config)
+    launch.fleet_key(config)  # read and checked, as start_agents does
+    launch.link_settings(config)
     t["config and fleet key"] = time.perf_counter()
     warm_up(config.flown_params(), config.field_box(), config.uav.comm_range_m)
     t["warm_up (numba kernels)"] = time.perf_counter()
 
     async def steps() -> None:
         zopts = launch.ZenohOptions(None, "client", (endpoint,))
-        transport = await zopts.open()
-        t["zenoh session open"] = time.perf_counter()
-        gossip = GossipNode(transport, config.gossip, key, 0, fleet_size=1)
-        await gossip.start()
-        t["gossip node start"] = time.perf_counter()
-        link = open_link(f"udpout:127.0.0.1:{port}", settings)
-        s = config.agent
+        vehicle = f"udpout:127.0.0.1:{port}"
+        (agent,) = await launch.start_agents(config, [0], [vehicle], zopts)
+        t["start_agents: Zenoh session, gossip, link (kernels loaded)"] = time.perf_counter()
+        await agent.gossip.start()
+        t["gossip start"] = time.perf_counter()
+        link, s = agent.link, config.agent
         await link.connect(s.connect_timeout_s)
         t["link connect (first heartbeat)"] = time.perf_counter()
         await link.ensure_failsafe(True)
@@ -386,7 +385,7 @@ def probe(port: int, endpoint: str, config_path: str) -> dict[str, tuple[float, 
         await link.wait_ready(s.ready_timeout_s)
         t["wait_ready (GPS, home, pre-arm)"] = time.perf_counter()
         await link.close()
-        await gossip.close()
+        await agent.gossip.close()
 
     asyncio.run(steps())
     names = list(t)
