@@ -44,6 +44,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+# this folder first on sys.path would let numba's "import coverage" find benchmarks/coverage.py
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != REPO / "benchmarks"]
 CONFIG = REPO / "configs" / "live.yaml"
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 MIN_SETPOINT_HZ = 18.0
