@@ -177,7 +177,7 @@ async def child(size: int, processes: int | None, window: float, deadline: float
     log = (Path(tmp.name) / "launch.log").open("w+")  # a pipe nobody reads would fill and block
     launch = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=log, env=env, cwd=REPO)
     transport = await ZenohTransport.open(
-        zenoh_config(mode="client", connect=[endpoint], multicast_scouting=False)
+        zenoh_config(mode="client", connect=[endpoint], multicast_scouting=False), batched=True
     )
     hub = GossipHub(transport, cfg.gossip, FleetKey.from_file(key_file), fleet_size=size)
     observer = hub.node(None)

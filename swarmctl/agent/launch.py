@@ -56,7 +56,9 @@ class ZenohOptions:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
 
-    async def open(self) -> ZenohTransport:
+    async def open(self, batched: bool = False) -> ZenohTransport:
+        """A session; ``batched`` for a process that hears thousands of samples a second
+        (see swarmctl.gossip.zenoh_transport)."""
         try:
             config = zenoh_config(
                 self.file, mode=self.mode, connect=self.connect, listen=self.listen,
@@ -64,7 +66,7 @@ class ZenohOptions:
             )  # fmt: skip
             if not self.file:  # a router back (or a standby up) is used within ~1 s, not 4 s
                 config.insert_json5("connect/retry", json.dumps(RECONNECT))
-            return await ZenohTransport.open(config, OPEN_TIMEOUT_S)
+            return await ZenohTransport.open(config, OPEN_TIMEOUT_S, batched)
         except TimeoutError:
             raise LaunchError(f"zenoh session did not open within {OPEN_TIMEOUT_S:g} s") from None
         except Exception as err:  # zenoh.ZError: bad endpoint, no router to connect to
@@ -124,7 +126,8 @@ async def start_agents(
         links = [open_link(vehicle, settings) for vehicle in vehicles]
     except ValueError as err:
         raise LaunchError(str(err)) from None
-    hub = GossipHub(await zenoh.open(), config.gossip, key, fleet_size=fleet.size)
+    transport = await zenoh.open(batched=len(ids) > 1)  # one agent alone: plain callbacks
+    hub = GossipHub(transport, config.gossip, key, fleet_size=fleet.size)
     agents: list[Agent] = []
     for node_id, link, vehicle in zip(ids, links, vehicles, strict=True):
         reopen = functools.partial(open_link, vehicle, settings)

@@ -87,7 +87,8 @@ class Context:
             warm_up(self.config.uav.comm_range_m)
             connect = self.connect or (() if self.zenoh_file else (DEFAULT_ROUTER,))
             zenoh = ZenohOptions(self.zenoh_file, self.mode, connect)
-            node = GossipNode(await zenoh.open(), self.config.gossip, key, None)
+            transport = await zenoh.open(batched=True)  # a ground station hears the whole fleet
+            node = GossipNode(transport, self.config.gossip, key, None)
             if before_start is not None:
                 before_start(node)
             await node.start()

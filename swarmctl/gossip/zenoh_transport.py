@@ -1,12 +1,14 @@
 """The Zenoh transport: a zenoh session, with everything it delivers handled on the loop.
 
-Samples (states, beacons, detections: thousands a second in a fleet) wait in a zenoh ring
-channel per subscriber and the loop takes them in batches every ``POLL_S``: no Python
-callback per sample on zenoh's threads, so no GIL hand-over per sample (a callback
-subscriber made each put three times dearer and starved a many-agent process's loop).
-Queries and liveliness changes (rare) come as callbacks that only schedule the real work
-on the loop with ``call_soon_threadsafe``. Either way gossip state is touched by one
-thread only.
+Zenoh delivers on its own threads; a callback there only schedules the real work on the
+loop with ``call_soon_threadsafe``, so gossip state is touched by one thread only. That
+costs a GIL hand-over per sample, nothing for one drone hearing its neighbours, but a
+process that hears thousands of samples a second (many agents of one ``launch``, a ground
+station of a large fleet) is ``batched``: samples wait in a zenoh ring channel per
+subscriber and the loop takes them every ``POLL_S`` (a callback subscriber made each put
+three times dearer and starved a 100-agent process's loop; polling costs one drone ~1.5%
+of a core, which is why it is not the default). Queries and liveliness changes (rare)
+always come as callbacks.
 """
 
 from __future__ import annotations
@@ -51,8 +53,10 @@ def zenoh_config(
 
 
 class ZenohTransport:
-    def __init__(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop) -> None:
-        self._session, self._loop = session, loop
+    def __init__(
+        self, session: zenoh.Session, loop: asyncio.AbstractEventLoop, batched: bool = False
+    ) -> None:
+        self._session, self._loop, self._batched = session, loop, batched
         self._declared: list[_Declared] = []
         self._closed = False
         self._pending: deque[tuple[Callable[..., None], tuple[object, ...]]] = deque()
@@ -62,10 +66,12 @@ class ZenohTransport:
         self._poller: asyncio.Task[None] | None = None
 
     @classmethod
-    async def open(cls, config: zenoh.Config, timeout_s: float = 10.0) -> ZenohTransport:
+    async def open(
+        cls, config: zenoh.Config, timeout_s: float = 10.0, batched: bool = False
+    ) -> ZenohTransport:
         loop = asyncio.get_running_loop()
         session = await asyncio.wait_for(asyncio.to_thread(zenoh.open, config), timeout_s)
-        return cls(session, loop)
+        return cls(session, loop, batched)
 
     def _later(self, fn: Callable[..., None], *args: object) -> None:
         """Hand a zenoh-thread callback to the loop. Calls queue up and one wake-up runs
@@ -110,6 +116,12 @@ class ZenohTransport:
         publisher.put(payload)
 
     def subscribe(self, keyexpr: str, deliver: Deliver) -> Handle:
+        if not self._batched:
+
+            def on_sample(sample: zenoh.Sample) -> None:
+                self._later(deliver, str(sample.key_expr), sample.payload.to_bytes())
+
+            return self._keep(self._session.declare_subscriber(keyexpr, on_sample))
         subscriber = self._session.declare_subscriber(keyexpr, zenoh.handlers.RingChannel(RING))
         ring = _Ring(subscriber, deliver, self._rings)
         if self._poller is None:

@@ -59,7 +59,8 @@ async def transports(fabric: str, n: int) -> AsyncIterator[list[Transport]]:
                     connect=[f"tcp/127.0.0.1:{p}" for p in ports[:i]],
                     multicast_scouting=False,
                 )
-                opened.append(await ZenohTransport.open(config))
+                # "zenoh-batched": samples polled from ring channels (many-agent processes)
+                opened.append(await ZenohTransport.open(config, batched=fabric != "zenoh"))
         yield opened
     finally:
         for t in opened:

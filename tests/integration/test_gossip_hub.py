@@ -2,7 +2,8 @@
 per process and every agent hears it; each agent keeps its own identity (token, command
 queryable, duplicate-id check); a sharded agent hears only its own block; the session
 closes with the last agent. Over both transports (Zenoh: two peer sessions on 127.0.0.1,
-multicast scouting off)."""
+multicast scouting off, with samples as callbacks or polled from ring channels, as a
+many-agent ``launch`` process takes them)."""
 
 from __future__ import annotations
 
@@ -16,9 +17,10 @@ from swarmctl.gossip.messages import Ack, Action, Command
 from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import Verifier
 from swarmctl.gossip.settings import GossipSettings
-from tests.integration.test_gossip import FABRICS, KEY, SETTINGS, heard, state, transports, until
+from tests.integration.test_gossip import KEY, SETTINGS, heard, state, transports, until
 
 pytestmark = pytest.mark.timeout(60)
+FABRICS = pytest.mark.parametrize("fabric", ["memory", "zenoh", "zenoh-batched"])
 
 
 class CountingVerifier(Verifier):
