@@ -467,7 +467,7 @@ def _fly(
         if processes > 1:
             launch_processes(config, ids, vehicles, zenoh, processes, log_json)
         else:
-            asyncio.run(launch(config, ids, vehicles, zenoh))
+            asyncio.run(launch(config, ids, vehicles, zenoh, freeze=True))
     except LaunchError as err:
         raise UserError(str(err)) from None
     except AgentsFailed as err:
@@ -534,8 +534,16 @@ def launch(
         raise UserError(f"--vehicle-template {vehicle_template!r}: {err}") from None
     if count > 1 and len(set(vehicles)) < count:
         raise UserError(f"--vehicle-template {vehicle_template!r}: gives one vehicle for all")
-    if listen and processes > 1:
-        raise UserError("--listen: the sessions of several processes cannot share an endpoint")
+    if processes > 1:
+        from swarmctl.agent.launch import ZenohOptions
+
+        zenoh = ZenohOptions(zenoh_file, mode, tuple(connect), tuple(listen))
+        if fixed := zenoh.fixed_listen():
+            where = "--listen" if listen else f"--zenoh {zenoh_file}"
+            raise UserError(
+                f"{where}: the sessions of {processes} processes cannot all listen on "
+                f"{fixed[0]}; use --processes 1"
+            )
     _fly(
         config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mode, log_json,
         processes,

@@ -121,7 +121,8 @@ class LocalFleet:
         return ZenohOptions(mode="client", connect=(self.endpoint,))
 
     async def kill(self, node_id: int, hold: bool = False) -> None:
-        """End one agent as a crash would (no hold), or cleanly; its session closes."""
+        """End one agent as a crash would (no hold), or cleanly: its liveliness token and
+        command queryable go (the session it shares with the others stays)."""
         agent = self.agents[node_id]
         agent.hold_on_exit = hold
         task = self.tasks[node_id]

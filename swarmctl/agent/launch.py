@@ -56,6 +56,19 @@ class ZenohOptions:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
 
+    def fixed_listen(self) -> list[str]:
+        """The listen endpoints with a fixed port (one session only can bind each), from
+        ``listen`` and the file; a bad file is left to ``open`` to report."""
+        endpoints: object = list(self.listen)
+        if self.file and not self.listen:
+            with contextlib.suppress(Exception):
+                endpoints = json.loads(zenoh_config(self.file).get_json("listen/endpoints"))
+        if isinstance(endpoints, dict):  # per mode: {router: [...], peer: [...], client: ...}
+            endpoints = endpoints.get(self.mode or "peer", [])
+        if not isinstance(endpoints, list):
+            return []
+        return [str(e) for e in endpoints if not str(e).split("#")[0].endswith(":0")]
+
     async def open(self, batched: bool = False) -> ZenohTransport:
         """A session; ``batched`` for a process that hears thousands of samples a second
         (see swarmctl.gossip.zenoh_transport)."""
@@ -129,9 +142,14 @@ async def start_agents(
     transport = await zenoh.open(batched=len(ids) > 1)  # one agent alone: plain callbacks
     hub = GossipHub(transport, config.gossip, key, fleet_size=fleet.size)
     agents: list[Agent] = []
-    for node_id, link, vehicle in zip(ids, links, vehicles, strict=True):
-        reopen = functools.partial(open_link, vehicle, settings)
-        agents.append(Agent(node_id, link, hub.node(node_id), config, reopen=reopen))
+    try:
+        for node_id, link, vehicle in zip(ids, links, vehicles, strict=True):
+            reopen = functools.partial(open_link, vehicle, settings)
+            agents.append(Agent(node_id, link, hub.node(node_id), config, reopen=reopen))
+    except BaseException:  # nothing half-done: the session closes
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(hub.close(), 5.0)
+        raise
     return agents
 
 
@@ -142,19 +160,28 @@ async def launch(
     zenoh: ZenohOptions,
     stop: asyncio.Event | None = None,
     ready: Callable[[], None] | None = None,
+    freeze: bool = False,
 ) -> None:
-    """Run the agents until ``stop`` is set or SIGINT/SIGTERM arrives; ``ready`` is called
-    once they are built (links parsed, session open)."""
+    """Run the agents until ``stop`` is set or SIGINT/SIGTERM/SIGHUP arrives; ``ready`` is
+    called once they are built (links parsed, session open). ``freeze`` (a process of its
+    own, the CLI): what start-up built (modules, kernels, agents) is moved out of the
+    garbage collector's way, whose full passes over those ~10^6 objects were the force
+    loops' 100-150 ms hiccups with 100 agents in a process."""
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # SIGHUP: the ssh session
         with contextlib.suppress(ValueError, RuntimeError):  # not the main thread
             loop.add_signal_handler(sig, stop.set)
     agents = await start_agents(config, ids, vehicles, zenoh)
-    if ready is not None:
-        ready()
-    gc.collect()  # what start-up built (modules, kernels, agents) stays: the collector's
-    gc.freeze()  # full passes then walk only what flying allocates, not ~10^6 old objects
+    try:
+        if ready is not None:
+            ready()
+    except BaseException:  # the parent is gone: nobody supervises, do not fly
+        await asyncio.wait_for(agents[0].gossip.hub.close(), 5.0)
+        raise
+    if freeze:
+        gc.collect()
+        gc.freeze()
     tasks = [asyncio.create_task(run_agent(a), name=f"agent {a.node_id}") for a in agents]
     for task in tasks:  # one agent failing must not take the others down
         task.add_done_callback(_report)

@@ -5,13 +5,17 @@ late and the setpoint streams thin out (BENCHMARKS.md). K processes, each a ``la
 a slice of the ids with its own shared Zenoh session, use the machine's cores. The parent
 only supervises: it starts the slices, waits until every one reports its agents built
 (a start-up error in any slice stops them all and is the one line the operator sees),
-forwards SIGINT/SIGTERM so every drone is held, and reports a slice that dies (its drones'
-autopilots then act on their own offboard-loss failsafes) while the others fly on.
+passes a stop on (SIGINT, SIGTERM, SIGHUP) as SIGTERM so every drone is held, and reports
+a slice that dies (its drones' autopilots then act on their own offboard-loss failsafes)
+while the others fly on. The slices ignore the terminal's Ctrl-C until their agents'
+loop takes the signals over (no traceback from a child still importing), and die with
+the parent's death as with a SIGTERM (no slice flies on unsupervised).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import logging
 import multiprocessing
 import multiprocessing.connection
@@ -21,9 +25,16 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from multiprocessing.process import BaseProcess
+from pathlib import Path
 from typing import Any
 
-from swarmctl.agent.launch import AgentsFailed, LaunchError, ZenohOptions, fleet_key, link_settings
+from swarmctl.agent.launch import (
+    AgentsFailed,
+    LaunchError,
+    ZenohOptions,
+    fleet_key,
+    link_settings,
+)
 from swarmctl.config import Config
 from swarmctl.vehicle.link import open_link
 
@@ -33,8 +44,13 @@ STOP_TIMEOUT_S = 20.0  # hold every airborne drone (3 s) and close links and ses
 
 
 def default_processes(agents: int) -> int:
-    """One process per core the machine offers, never more than agents."""
+    """One process per core this process may use (affinity, and a cgroup's CPU quota in a
+    container), never more than agents."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
+        if quota != "max":
+            cores = min(cores or 1, max(1, int(int(quota) / int(period))))
     return max(1, min(agents, cores or 1))
 
 
@@ -83,9 +99,12 @@ def _run_slice(
     from swarmctl.agent.launch import launch
     from swarmctl.logs import setup_logging
 
+    _die_with_parent()
     setup_logging(as_json=log_json)
     try:
-        asyncio.run(launch(config, ids, vehicles, zenoh, ready=lambda: ready.send(("ready",))))
+        asyncio.run(
+            launch(config, ids, vehicles, zenoh, ready=lambda: ready.send(("ready",)), freeze=True)
+        )
     except LaunchError as err:
         ready.send(("error", str(err)))
         raise SystemExit(2) from None
@@ -94,6 +113,18 @@ def _run_slice(
         raise SystemExit(1) from None
     except KeyboardInterrupt:  # a Ctrl-C before the loop took over its signals
         raise SystemExit(130) from None
+
+
+def _die_with_parent() -> None:
+    """A SIGTERM (hold the drones, stop) when the parent dies, however it dies (Linux)."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() == 1:  # the parent was already gone
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+_PR_SET_PDEATHSIG = 1
 
 
 def launch_processes(
@@ -117,13 +148,17 @@ def launch_processes(
     context = multiprocessing.get_context("spawn")  # no forked zenoh runtime or event loop
     parts: list[_Slice] = []
     try:
-        for part in slices(len(ids), processes):
+        for part in slices(len(ids), min(processes, len(ids))):
             mine, theirs = context.Pipe(duplex=False)
             args = ([ids[i] for i in part], [vehicles[i] for i in part])
             process = context.Process(
                 target=_run_slice, args=(config, *args, zenoh, log_json, theirs), daemon=False
             )
-            process.start()
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited until the loop takes over
+            try:
+                process.start()
+            finally:
+                signal.signal(signal.SIGINT, lambda n, _: received.append(n))
             theirs.close()
             parts.append(_Slice(args[0], process, mine))
         _wait_until_up(parts, received)
@@ -131,12 +166,12 @@ def launch_processes(
             _log.info("%d agents running in %d processes", len(ids), len(parts))
             _supervise(parts, received)
     finally:
-        _stop(parts, received[0] if received else signal.SIGTERM)
+        _stop(parts)
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
 
 
-_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 def _wait_until_up(parts: list[_Slice], received: list[int]) -> None:
@@ -149,6 +184,8 @@ def _wait_until_up(parts: list[_Slice], received: list[int]) -> None:
         waiting = [p for p in parts if not p.up]
         events: list[Any] = [p.ready for p in waiting] + [p.process.sentinel for p in waiting]
         multiprocessing.connection.wait(events, timeout=min(left, 0.5))
+        if received:  # a stop asked for while starting: not a failure of the slices
+            return
         for p in waiting:
             message = _poll(p.ready)
             if message is not None and message[0] == "error":
@@ -157,7 +194,8 @@ def _wait_until_up(parts: list[_Slice], received: list[int]) -> None:
                 p.up = True
                 _log.info("%s: process %d up", p.name, p.process.pid)
             elif not p.process.is_alive():
-                raise LaunchError(f"{p.name}: the process ended at start ({p.ended()})")
+                failed = f"{p.name}: the process ended at start ({p.ended()}); see the log"
+                raise LaunchError(failed) if p.process.exitcode == 2 else AgentsFailed(failed)
 
 
 def _poll(conn: multiprocessing.connection.Connection) -> tuple[str, ...] | None:
@@ -172,6 +210,8 @@ def _supervise(parts: list[_Slice], received: list[int]) -> None:
     running = list(parts)
     while running and not received:
         multiprocessing.connection.wait([p.process.sentinel for p in running], timeout=0.5)
+        if received:  # they end because they were told to: nothing to report
+            break
         for p in [p for p in running if not p.process.is_alive()]:
             running.remove(p)
             _log.error(
@@ -183,12 +223,13 @@ def _supervise(parts: list[_Slice], received: list[int]) -> None:
         raise AgentsFailed(f"all {len(parts)} agent processes ended; see the log for why")
 
 
-def _stop(parts: list[_Slice], sig: int) -> None:
-    """Pass the stop on (each slice holds its airborne drones), then wait; kill stragglers."""
+def _stop(parts: list[_Slice]) -> None:
+    """Pass the stop on as SIGTERM (a slice flying holds its airborne drones; one still
+    starting just ends), then wait; kill stragglers."""
     for p in parts:
         if p.process.is_alive():
             with contextlib.suppress(ProcessLookupError):
-                os.kill(p.process.pid, sig)
+                os.kill(p.process.pid, signal.SIGTERM)
     deadline = time.monotonic() + STOP_TIMEOUT_S
     for p in parts:
         p.process.join(max(0.0, deadline - time.monotonic()))

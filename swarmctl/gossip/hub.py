@@ -121,6 +121,8 @@ class GossipHub:
     def use_cells(self, add: set[Cell], drop: set[Cell]) -> None:
         """A sharded node moved: subscribe to the cells it now needs first, then let go of
         the ones nobody on this hub needs any more (so no state is missed in between)."""
+        if self._closed:  # everything went with the session
+            return
         for cell in add:
             handle, users = self._cells.get(cell, (None, 0))
             if handle is None:

@@ -129,6 +129,8 @@ class ControlTrace(_Message, tag="trace.1"):
     v_separation: Vec2  # the minimum-separation repulsion (m/s)
     v_setpoint: Vec2  # what was sent, fenced and clamped (m/s)
     late_s: float = 0.0  # how late this update woke past its dT_m grid point (starved loop)
+    # (late_s came later, with a default under the same tag: old traces still decode;
+    # an older reader drops new ones, counted as malformed: a debug topic, not flight data)
 
 
 Message = NodeState | RootBeacon | Command | Ack | Detection | ControlTrace

@@ -220,10 +220,6 @@ class GossipNode:
         first answer again, so the GCS can retry without doing anything twice."""
         self._handler = handler
 
-    def _seal_ack(self, ack: Ack) -> bytes:
-        body = encode(ack)
-        return self._hub.signer.seal(body) if self._hub.signer else body
-
     def _on_query(self, key: str, payload: bytes, reply: Reply) -> None:
         me = self.node_id if self.node_id is not None else -1
         if self._hub.verifier is None:

@@ -26,7 +26,7 @@ import zenoh
 from swarmctl.gossip.transport import Deliver, Handle, Serve, TokenChange
 
 _log = logging.getLogger(__name__)
-PUBLISHERS = 1024  # declared publishers kept per session
+PUBLISHERS = 4096  # declared publishers kept per session (a 1000-agent process: ~4 keys each)
 POLL_S = 0.01  # how often the loop takes the samples waiting in the ring channels
 RING = 8192  # samples a subscriber's ring holds (then the oldest go): 8 s of a 200-drone fleet
 
@@ -131,11 +131,14 @@ class ZenohTransport:
     async def _poll(self) -> None:
         while not self._closed:
             await asyncio.sleep(POLL_S)
-            self._take_samples()
+            try:
+                self._take_samples()
+            except Exception:  # never the end of hearing the fleet
+                _log.exception("taking zenoh samples failed")
 
     def _take_samples(self) -> None:
         for ring in list(self._rings):
-            for _ in range(RING):  # at most one ring's worth: the loop gets its turn
+            for _ in range(RING):  # at most a ring's worth each: a flood cannot hold the loop
                 if not ring.active:
                     break
                 try:

@@ -324,6 +324,8 @@ class PymavlinkLink:
             task.cancel()
         await asyncio.gather(*self._tasks, return_exceptions=True)
         if self._conn is not None:
+            if self._settings.stop_unused_streams and self._known:
+                self._restore_streams()
             if self._loop is not None:
                 self._loop.remove_reader(self._conn.fd)
             self._conn.close()
@@ -430,6 +432,13 @@ class PymavlinkLink:
         return self._broadcast.stream()
 
     # --- commands ----------------------------------------------------------------------
+    def _restore_streams(self) -> None:
+        """The stopped streams back at the autopilot's default rates (interval 0), so a
+        ground station that joins this link later finds them (best effort: no Ack awaited)."""
+        for msg_id in _UNUSED_STREAMS:
+            with contextlib.suppress(Exception):  # the link may be gone already
+                self._send_command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, (msg_id, 0, 0, 0, 0, 0, 0))
+
     def _send_command(self, command: int, confirmation: int, params: tuple[float, ...]) -> None:
         if self._conn is None:
             raise LinkLost("link closed")

@@ -83,9 +83,13 @@ def test_each_agent_answers_its_own_commands_and_leaves_alone(fabric):
                 ack = await gcs.command(Command(f"c{target}", target, Action.HOLD, time.time()))
                 assert ack.ok and ack.node == target and ack.reason == f"held by {target}"
             # one agent ends (a crash of its task): its token goes, the others stay up
+            local[1].publish_state(state(local[1], 3.0, 0.0))
+            await until(lambda: 1 in heard(local[0]))
             await local[1].close()
             await until(lambda: 1 not in gcs.alive)
             assert gcs.alive >= {0, 2}
+            # its process neighbours see it go at once too (their session saw the token go)
+            await until(lambda: 1 not in local[0].alive and 1 not in heard(local[0]))
             ack = await gcs.command(Command("c2b", 2, Action.HOLD, time.time()))
             assert ack.ok and ack.node == 2
             # the shared session stays open until the last agent leaves

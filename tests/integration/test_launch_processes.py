@@ -197,7 +197,10 @@ def test_a_slice_that_cannot_start_stops_the_launch_with_one_line(
     [
         (["--count", "2", "--processes", "3"], "--processes 3: more processes than agents (2)"),
         (["--count", "4", "--processes", "2", "--listen", "tcp/127.0.0.1:9"],
-         "--listen: the sessions of several processes cannot share an endpoint"),
+         "--listen: the sessions of 2 processes cannot all listen on tcp/127.0.0.1:9; "
+         "use --processes 1"),
+        (["--count", "4", "--processes", "2", "--zenoh", str(REPO / "configs/zenoh/peer.json5")],
+         "cannot all listen on"),
         (["--count", "2", "--processes", "0"], "--processes"),
     ],
 )  # fmt: skip

@@ -361,8 +361,8 @@ async def until_true(condition, timeout_s: float) -> None:
 @pytest.mark.parametrize("stop", [False, True])
 def test_unused_streams_are_stopped_only_when_asked(mock_fleet, settings, personality, stop):
     """``link.stop_unused_streams``: the autopilot stops ATTITUDE, LOCAL_POSITION_NED and
-    VFR_HUD on this link (the agent never reads them); by default they keep flowing, for a
-    ground station that may share the port."""
+    VFR_HUD on this link (the agent never reads them) and sets them back when it closes; by
+    default they keep flowing, for a ground station that may share the port."""
     import msgspec
     from pymavlink import mavutil
 
@@ -386,8 +386,13 @@ def test_unused_streams_are_stopped_only_when_asked(mock_fleet, settings, person
                 assert link.latest is not None  # the telemetry the agent reads still flows
             finally:
                 await link.close()
+            deadline = time.monotonic() + 3.0  # closed: back at the defaults for others
+            while time.monotonic() < deadline and min(read()) <= 0:
+                await asyncio.sleep(0.05)
+            after = read()
         assert all(iv == -1 for iv in intervals) if stop else all(iv > 0 for iv in intervals), (
             intervals
         )
+        assert all(iv > 0 for iv in after), after
 
     asyncio.run(main())

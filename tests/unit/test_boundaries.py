@@ -4,6 +4,7 @@ never imports the mock it is tested against, the core imports no I/O."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -16,7 +17,12 @@ RUNTIMES = ("zenoh", "pymavlink", "mavsdk", "sitl_mock", "swarmctl.gossip.node",
 def loaded_by(module: str) -> set[str]:
     """The modules a fresh interpreter has loaded after importing ``module``."""
     code = f"import json, sys, {module}; print(json.dumps(sorted(sys.modules)))"
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    # as the agent command starts: not with the dialect pymavlink put into this process's
+    # environment when some test imported mavutil first (it sets MAVLINK_DIALECT=all)
+    env = {k: v for k, v in os.environ.items() if k != "MAVLINK_DIALECT"}
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env
+    )
     assert done.returncode == 0, done.stderr
     return set(json.loads(done.stdout))
 
