@@ -41,7 +41,6 @@ import contextlib
 import itertools
 import json
 import os
-import platform
 import re
 import secrets
 import shutil
@@ -56,6 +55,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from _host import machine
+
+PACKAGES = ("numpy", "numba", "scipy", "eclipse-zenoh", "pymavlink", "msgspec")  # machine line
 REPO = Path(__file__).resolve().parents[1]
 LIVE = REPO / "configs" / "live.yaml"
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -79,20 +81,6 @@ CHAIN = (
 
 
 # --- machine and processes -------------------------------------------------------------
-def machine() -> str:
-    model = "unknown CPU"
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    from importlib import metadata
-
-    packages = ("numpy", "numba", "scipy", "eclipse-zenoh", "pymavlink", "msgspec")
-    versions = ", ".join(f"{p} {metadata.version(p)}" for p in packages)
-    return f"{model}, {os.cpu_count()} cores; Python {platform.python_version()}, {versions}"
-
-
 def load() -> str:
     """The machine's load average: the machine is shared, and start-up is CPU-bound."""
     one, five, _ = os.getloadavg()
@@ -513,7 +501,7 @@ def main() -> None:
         report.append(text)
 
     wall0, load0 = time.monotonic(), load()
-    header = (f"date: {time.strftime('%Y-%m-%d %H:%M')}; machine: {machine()}; "
+    header = (f"date: {time.strftime('%Y-%m-%d %H:%M')}; machine: {machine(PACKAGES)}; "
               f"code: commit {commit()}; {load()}")  # fmt: skip
     print(header, flush=True)
     with tempfile.TemporaryDirectory(prefix="agent-cost-") as tmp:
@@ -558,7 +546,7 @@ def main() -> None:
             rig.close()
     deps = dependency_rss()
 
-    say(f"Machine: {machine()}; {load0} at the start, {load()} at the end (the machine is "
+    say(f"Machine: {machine(PACKAGES)}; {load0} at the start, {load()} at the end (the machine is "
         "shared).")  # fmt: skip
     say(f"Code: commit {commit()}. Vehicle: sitl_mock {args.personality}, one vehicle, "
         f"`--ekf-settle 0`; router and vehicle in their own processes.")  # fmt: skip

@@ -30,7 +30,6 @@ import contextlib
 import json
 import math
 import os
-import platform
 import signal
 import socket
 import statistics
@@ -38,11 +37,11 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
 import zenoh
+from _host import machine
 
 from swarmctl.gossip.keys import Keys
 from swarmctl.gossip.messages import NodeState, Role, decode, encode
@@ -60,6 +59,7 @@ from swarmctl.gossip.transport import (
 )
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
 
+PACKAGES = ("eclipse-zenoh", "msgspec")  # versions in the machine line
 RATE_HZ = 5.0
 CELL_M = 200.0  # R_comm of the paper
 FLEET = "bench"
@@ -67,20 +67,6 @@ SEED = 2026
 WARMUP_S = 1.5  # publishing before the measuring window opens
 TAIL_S = 0.3  # publishing after it closes
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    return (
-        f"{model}, {os.cpu_count()} cores; Python {platform.python_version()}, "
-        f"eclipse-zenoh {metadata.version('eclipse-zenoh')}, "
-        f"msgspec {metadata.version('msgspec')}"
-    )
 
 
 def sample_state(
@@ -749,7 +735,7 @@ async def latencies(router: Router, samples: int, hz: float) -> None:
 
 
 async def main(args: argparse.Namespace) -> None:
-    print(f"Machine: {machine()}")
+    print(f"Machine: {machine(PACKAGES)}")
     print()
     costs()
     router = await Router.open()

@@ -31,11 +31,9 @@ import asyncio
 import contextlib
 import json
 import os
-import platform
 import re
 import secrets
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -43,6 +41,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from _host import machine
+
+PACKAGES = ("eclipse-zenoh", "pymavlink", "msgspec")  # versions in the machine line
 REPO = Path(__file__).resolve().parents[1]
 # this folder first on sys.path would let numba's "import coverage" find benchmarks/coverage.py
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != REPO / "benchmarks"]
@@ -55,21 +56,6 @@ ROUTER_LINE = re.compile(r"listening on")
 
 
 # --- machine and processes -----------------------------------------------------------
-def machine() -> str:
-    model = "unknown CPU"
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    from importlib import metadata
-
-    versions = ", ".join(
-        f"{p} {metadata.version(p)}" for p in ("eclipse-zenoh", "pymavlink", "msgspec")
-    )
-    return f"{model}, {os.cpu_count()} cores; Python {platform.python_version()}, {versions}"
-
-
 def cpu_s(pid: int) -> float:
     """User + system CPU seconds of a process (all its threads)."""
     with contextlib.suppress(OSError):
@@ -102,31 +88,19 @@ def cmdline(pid: int) -> str:
     return ""
 
 
+def stop(proc: subprocess.Popen, timeout_s: float) -> None:
+    """SIGINT (as Ctrl-C), then a kill if it has not ended within ``timeout_s``."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(10)
+
+
 def quantile(values: list[float], q: float) -> float:
     s = sorted(values)
     return s[min(len(s) - 1, int(q * len(s)))] if s else float("nan")
-
-
-def free_udp_block(count: int) -> int:
-    for _ in range(100):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            base = probe.getsockname()[1]
-        if base + count > 65535:
-            continue
-        socks = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no block of free UDP ports")
 
 
 # --- one fleet size (child) ----------------------------------------------------------
@@ -146,7 +120,7 @@ async def child(size: int, processes: int | None, window: float, deadline: float
     from swarmctl.gossip.hub import GossipHub
     from swarmctl.gossip.security import FleetKey
     from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
-    from swarmctl.local_fleet import free_port, grid_extent, mock_origin
+    from swarmctl.local_fleet import consecutive_udp_ports, free_port, grid_extent, mock_origin
 
     tmp = tempfile.TemporaryDirectory(prefix="live-fleet-")
     key_file = Path(tmp.name) / "fleet.key"
@@ -163,7 +137,7 @@ async def child(size: int, processes: int | None, window: float, deadline: float
     assert router.stdout is not None and ROUTER_LINE.search(router.stdout.readline())
     east, north = grid_extent(size, 20.0)
     origin = mock_origin(cfg, (east / 2, north / 2))
-    base = free_udp_block(size)
+    base = consecutive_udp_ports(size)
     mock = FleetThread(MockServer(FleetConfig(size, Personality.PX4, origin, spacing_m=20.0),
                                   base_port=base))  # fmt: skip
     mock.start()
@@ -237,19 +211,10 @@ async def child(size: int, processes: int | None, window: float, deadline: float
             mock_late_ticks=mock.server.stats.late_ticks,
         )
     finally:
-        launch.send_signal(signal.SIGINT)
-        try:
-            launch.wait(60)
-        except subprocess.TimeoutExpired:
-            launch.kill()
-            launch.wait(10)
+        stop(launch, 60)  # Ctrl-C: the agents hold their drones
         await hub.close()
         mock.stop()
-        router.send_signal(signal.SIGINT)
-        try:
-            router.wait(20)
-        except subprocess.TimeoutExpired:
-            router.kill()
+        stop(router, 20)
         log.seek(0)
         result["log_tail"] = log.read()[-1500:]
         log.close()
@@ -309,7 +274,7 @@ def main() -> None:
         return
     if args.quick:
         args.sizes, args.window = "10,25", min(args.window, 10.0)
-    print(f"machine: {machine()}")
+    print(f"machine: {machine(PACKAGES)}")
     print(f"date: {time.strftime('%Y-%m-%d %H:%M')}, command: python benchmarks/live_fleet.py "
           + " ".join(sys.argv[1:]))  # fmt: skip
     rows = []

@@ -12,7 +12,6 @@ import argparse
 import contextlib
 import gc
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -21,29 +20,17 @@ import tempfile
 import time
 from pathlib import Path
 
-import numba
 import numpy as np
+from _host import machine
 
 from swarmctl.config import load_config
 from swarmctl.core.events import EventModel
 from swarmctl.sim.experiment import FIGURES, STUDIES, figure_study
 from swarmctl.sim.runner import Simulation, simulate
 
+PACKAGES = ("numpy", "numba")  # versions in the machine line
 REPO = Path(__file__).resolve().parents[1]
 PAPER = load_config(REPO / "configs" / "paper.yaml")
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    return (
-        f"{model}, {os.cpu_count()} cores; Python {platform.python_version()}, "
-        f"numpy {np.__version__}, numba {numba.__version__} (kernels are single-threaded)"
-    )
 
 
 def timed(fn, repeat: int) -> float:
@@ -179,7 +166,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--skip-experiment", action="store_true")
     args = ap.parse_args()
-    print(f"Machine: {machine()}")
+    print(f"Machine: {machine(PACKAGES)} (kernels are single-threaded)")
     print()
     paper_runs()
     if not args.skip_experiment:

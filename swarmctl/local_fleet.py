@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import random
 import secrets
 import socket
 import tempfile
@@ -38,6 +39,27 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def consecutive_udp_ports(count: int) -> int:
+    """A base port with ``count`` free UDP ports after it on 127.0.0.1 (a mock fleet
+    binds vehicle i on base + i, as PX4 SITL instances do)."""
+    rng = random.Random()
+    for _ in range(50):
+        base = rng.randrange(20000, 65536 - count)
+        socks = []
+        try:
+            for port in range(base, base + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
 
 
 def mock_origin(

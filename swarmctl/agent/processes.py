@@ -144,7 +144,11 @@ def launch_processes(
     except ValueError as err:
         raise LaunchError(str(err)) from None
     received: list[int] = []
-    handlers = {s: signal.signal(s, lambda n, _: received.append(n)) for s in _SIGNALS}
+
+    def on_signal(number: int, _frame: object) -> None:
+        received.append(number)
+
+    handlers = {s: signal.signal(s, on_signal) for s in _SIGNALS}
     context = multiprocessing.get_context("spawn")  # no forked zenoh runtime or event loop
     parts: list[_Slice] = []
     try:
@@ -158,7 +162,7 @@ def launch_processes(
             try:
                 process.start()
             finally:
-                signal.signal(signal.SIGINT, lambda n, _: received.append(n))
+                signal.signal(signal.SIGINT, on_signal)
             theirs.close()
             parts.append(_Slice(args[0], process, mine))
         _wait_until_up(parts, received)

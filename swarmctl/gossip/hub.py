@@ -193,12 +193,19 @@ class GossipHub:
             self.refuse("malformed", key)
         return msg
 
-    def _on_state(self, key: str, payload: bytes) -> None:
+    def _keyed(self, key: str, payload: bytes, kind: type, field: str) -> Message | None:
+        """The message if it is a ``kind`` whose ``field`` is the id its key ends with."""
         msg = self.open(key, payload, self.settings.sign_states)
-        if msg is None:
-            return
-        if not isinstance(msg, NodeState) or Keys.last_int(key) != msg.id:
+        if msg is not None and (
+            not isinstance(msg, kind) or Keys.last_int(key) != getattr(msg, field)
+        ):
             self.refuse("mismatched", key)
+            return None
+        return msg
+
+    def _on_state(self, key: str, payload: bytes) -> None:
+        msg = self._keyed(key, payload, NodeState, "id")
+        if not isinstance(msg, NodeState):
             return
         mine = self._nodes.get(msg.id)
         if mine is not None and not mine.sent(msg.seq):  # a second node with a local id
@@ -215,11 +222,8 @@ class GossipHub:
             listener(msg)
 
     def _on_beacon(self, key: str, payload: bytes) -> None:
-        msg = self.open(key, payload, self.settings.sign_states)
-        if msg is None:
-            return
-        if not isinstance(msg, RootBeacon) or Keys.last_int(key) != msg.channel:
-            self.refuse("mismatched", key)
+        msg = self._keyed(key, payload, RootBeacon, "channel")
+        if not isinstance(msg, RootBeacon):
             return
         for listener in self.beacon_listeners:  # every verified beacon, also losing ones
             listener(msg)

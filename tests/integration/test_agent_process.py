@@ -7,10 +7,8 @@ from __future__ import annotations
 
 import math
 import os
-import random
 import secrets
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -23,7 +21,7 @@ from sitl_mock.fleet import FleetConfig
 from sitl_mock.modes import Personality
 from sitl_mock.server import FleetThread, MockServer
 from swarmctl.config import load_config
-from swarmctl.local_fleet import free_port, mock_origin
+from swarmctl.local_fleet import consecutive_udp_ports, free_port, mock_origin
 from swarmctl.router import router_config
 
 pytestmark = pytest.mark.timeout(120)
@@ -136,26 +134,6 @@ def test_agent_errors_are_one_line(tmp_path, live_config, args, expected):
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and expected in lines[0], result.stderr
-
-
-def consecutive_udp_ports(count: int) -> int:
-    """A base port with ``count`` free UDP ports after it on 127.0.0.1."""
-    rng = random.Random()
-    for _ in range(50):
-        base = rng.randrange(20000, 60000)
-        socks = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
 
 
 def test_launch_flies_several_agents_and_ctrl_c_holds_them(live_config, router):

@@ -25,13 +25,8 @@ from swarmctl.config import load_config
 from swarmctl.gossip.hub import GossipHub
 from swarmctl.gossip.security import FleetKey
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
-from swarmctl.local_fleet import mock_origin
-from tests.integration.test_agent_process import (  # noqa: F401 - fixtures
-    REPO,
-    consecutive_udp_ports,
-    live_config,
-    router,
-)
+from swarmctl.local_fleet import consecutive_udp_ports, mock_origin
+from tests.integration.test_agent_process import REPO, live_config, router  # noqa: F401
 from tests.live import LoopThread
 
 pytestmark = pytest.mark.timeout(240)
