@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import random
 import secrets
 import socket
@@ -28,6 +29,7 @@ from swarmctl.agent.launch import ZenohOptions, run_agent, start_agents
 from swarmctl.agent.runtime import Agent
 from swarmctl.config import Config
 from swarmctl.geo import enu_to_geodetic
+from swarmctl.gossip.faulty import FaultyTransport, GossipFaults
 from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey
 from swarmctl.router import router_config
@@ -89,6 +91,10 @@ class LocalFleet:
     spacing_m: float = 20.0
     vehicle_params: dict[str, float] = field(default_factory=dict)  # set on every vehicle
     centred: bool = False  # the grid of homes centred on the field's centre (else from it)
+    # gossip faults (swarmctl.gossip.faulty): each agent then has a session of its own, seen
+    # through a FaultyTransport, so each drone's radio loses and is cut on its own
+    faults: GossipFaults | None = None
+    seed: int = 0  # of the faults' losses
     agents: list[Agent] = field(default_factory=list)
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
     mock: FleetThread | None = None
@@ -118,8 +124,7 @@ class LocalFleet:
         fleet = msgspec.structs.replace(self.config.fleet, key_file=str(key_file), size=self.count)
         self.config = msgspec.structs.replace(self.config, fleet=fleet)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        router_conf, _ = router_config([self.endpoint])
-        self._router = await asyncio.wait_for(asyncio.to_thread(zenoh.open, router_conf), 15)
+        await self.start_router()
         east, north = grid_extent(self.count, self.spacing_m) if self.centred else (0.0, 0.0)
         origin = mock_origin(self.config, (east / 2, north / 2))
         mock_config = FleetConfig(self.count, self.personality, origin, spacing_m=self.spacing_m)
@@ -129,7 +134,10 @@ class LocalFleet:
             for name, value in self.vehicle_params.items():
                 self.mock.call(self.mock.server.faults.set_param, i, name, value)
         vehicles = [f"udpout:127.0.0.1:{port}" for port in self.mock.ports]
-        self.agents = await start_agents(self.config, range(self.count), vehicles, self.zenoh)
+        if self.faults is None:
+            self.agents = await start_agents(self.config, range(self.count), vehicles, self.zenoh)
+        else:
+            await self._start_faulty_agents(vehicles)
         self.tasks = [
             asyncio.create_task(run_agent(a), name=f"agent {a.node_id}") for a in self.agents
         ]
@@ -141,6 +149,35 @@ class LocalFleet:
     @property
     def zenoh(self) -> ZenohOptions:
         return ZenohOptions(mode="client", connect=(self.endpoint,))
+
+    async def _start_faulty_agents(self, vehicles: list[str]) -> None:
+        """One session per agent, each through its FaultyTransport (all closed if one
+        cannot start)."""
+        assert self.faults is not None
+        try:
+            for i, vehicle in enumerate(vehicles):
+                wrap = functools.partial(
+                    FaultyTransport, faults=self.faults, node=i, seed=self.seed
+                )
+                self.agents += await start_agents(self.config, [i], [vehicle], self.zenoh, wrap)
+        except BaseException:
+            for agent in self.agents:
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(agent.gossip.close(), CLOSE_TIMEOUT_S)
+            self.agents = []
+            raise
+
+    async def start_router(self) -> None:
+        """The router on its endpoint (again, after ``stop_router``: the sessions find it
+        within ~1 s, see swarmctl.router.RECONNECT)."""
+        router_conf, _ = router_config([self.endpoint])
+        self._router = await asyncio.wait_for(asyncio.to_thread(zenoh.open, router_conf), 15)
+
+    async def stop_router(self) -> None:
+        """The router gone as a crash would take it: every session loses the others."""
+        router, self._router = self._router, None
+        if router is not None:
+            await asyncio.wait_for(asyncio.to_thread(router.close), CLOSE_TIMEOUT_S)
 
     async def kill(self, node_id: int, hold: bool = False) -> None:
         """End one agent as a crash would (no hold), or cleanly: its liveliness token and
@@ -165,9 +202,8 @@ class LocalFleet:
                 await asyncio.wait_for(self.observer.close(), CLOSE_TIMEOUT_S)
         if self.mock is not None:
             await asyncio.to_thread(self.mock.stop)
-        if self._router is not None:
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(asyncio.to_thread(self._router.close), CLOSE_TIMEOUT_S)
+        with contextlib.suppress(Exception):
+            await self.stop_router()
         if self._tmp is not None:
             self._tmp.cleanup()
         self.tasks, self.observer, self.mock, self._router, self._tmp = [], None, None, None, None

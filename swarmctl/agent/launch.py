@@ -29,6 +29,7 @@ from swarmctl.agent.settings import FleetSettings
 from swarmctl.config import Config
 from swarmctl.gossip.hub import GossipHub
 from swarmctl.gossip.security import FleetKey
+from swarmctl.gossip.transport import Transport
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
 from swarmctl.router import RECONNECT
 from swarmctl.vehicle.link import open_link
@@ -125,10 +126,15 @@ async def run_agent(agent: Agent) -> None:
 
 
 async def start_agents(
-    config: Config, ids: Sequence[int], vehicles: Sequence[str], zenoh: ZenohOptions
+    config: Config,
+    ids: Sequence[int],
+    vehicles: Sequence[str],
+    zenoh: ZenohOptions,
+    wrap: Callable[[Transport], Transport] | None = None,
 ) -> list[Agent]:
     """Agents for ``ids``, each with its vehicle link, on one shared zenoh session (not yet
-    started). Everything the operator can get wrong is checked before the session opens."""
+    started). Everything the operator can get wrong is checked before the session opens.
+    ``wrap``: the session seen through it (a drill's swarmctl.gossip.faulty)."""
     if len(ids) != len(vehicles):
         raise LaunchError("one vehicle connection per agent id is needed")
     if len(set(ids)) != len(ids):
@@ -139,7 +145,9 @@ async def start_agents(
         links = [open_link(vehicle, settings) for vehicle in vehicles]
     except ValueError as err:
         raise LaunchError(str(err)) from None
-    transport = await zenoh.open(batched=len(ids) > 1)  # one agent alone: plain callbacks
+    transport: Transport = await zenoh.open(batched=len(ids) > 1)  # one alone: callbacks
+    if wrap is not None:
+        transport = wrap(transport)
     hub = GossipHub(transport, config.gossip, key, fleet_size=fleet.size)
     agents: list[Agent] = []
     try:

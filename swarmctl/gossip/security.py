@@ -91,6 +91,15 @@ class Signer:
         return _encoder.encode((_TAG, self._key.key_id, ts, nonce, body, mac))
 
 
+def unverified_body(data: bytes) -> bytes | None:
+    """The body of an envelope without checking it: for tools that only route or drop
+    messages (swarmctl.gossip.faulty), never for anything that trusts them."""
+    try:
+        return _decoder.decode(data)[4]
+    except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
+        return None
+
+
 class Verifier:
     """Checks envelopes; remembers nonces for one window so a replay is caught."""
 

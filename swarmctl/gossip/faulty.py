@@ -1,0 +1,90 @@
+"""Gossip faults on purpose: a transport that loses messages or cuts links between drones.
+
+For fault drills, the partition tests and ``benchmarks/faults.py``. ``FaultyTransport``
+wraps any ``Transport`` (one per drone, so each radio loses its own share) and drops what
+reaches it as ``GossipFaults`` says *now*: a drill changes the faults mid-flight. Losses
+are on the receiving side (a publish still reaches the others' wrappers), with a seeded
+RNG per wrapper; a command query that is lost gets no reply (the sender times out), as a
+command lost on the radio would. Liveliness is left alone: Zenoh keeps it per session.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from swarmctl.gossip.messages import Message, decode
+from swarmctl.gossip.security import unverified_body
+from swarmctl.gossip.transport import Deliver, Handle, Serve, TokenChange, Transport
+
+# (receiving node or None, key, the message if it decodes): True drops the delivery
+Cut = Callable[[int | None, str, Message | None], bool]
+
+
+@dataclass
+class GossipFaults:
+    """What every wrapper sharing this object does to deliveries (changed at will)."""
+
+    loss: float = 0.0  # probability that one delivery (or one command query) is lost
+    cut: Cut | None = None
+    counters: Counter[str] = field(default_factory=Counter)
+
+
+def peek(payload: bytes) -> Message | None:
+    """The message in a payload, signed or not (unverified: only to decide a drop)."""
+    msg = decode(payload)
+    if msg is None:
+        body = unverified_body(payload)
+        msg = decode(body) if body is not None else None
+    return msg
+
+
+class FaultyTransport:
+    """``inner`` with ``faults`` applied to what this session receives."""
+
+    def __init__(
+        self, inner: Transport, faults: GossipFaults, node: int | None = None, seed: int = 0
+    ) -> None:
+        self.inner, self.faults, self.node = inner, faults, node
+        self._rng = random.Random(seed if node is None else seed * 1_000_003 + node)
+
+    def _dropped(self, key: str, payload: bytes) -> bool:
+        f = self.faults
+        if f.loss > 0.0 and self._rng.random() < f.loss:
+            f.counters["lost"] += 1
+            return True
+        if f.cut is not None and f.cut(self.node, key, peek(payload)):
+            f.counters["cut"] += 1
+            return True
+        return False
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.inner.put(key, payload)
+
+    def subscribe(self, keyexpr: str, deliver: Deliver) -> Handle:
+        def arrive(key: str, payload: bytes) -> None:
+            if not self._dropped(key, payload):
+                deliver(key, payload)
+
+        return self.inner.subscribe(keyexpr, arrive)
+
+    def serve(self, key: str, serve: Serve) -> Handle:
+        def arrive(key: str, payload: bytes, reply: Callable[[bytes], None]) -> None:
+            if not self._dropped(key, payload):
+                serve(key, payload, reply)
+
+        return self.inner.serve(key, arrive)
+
+    async def query(self, key: str, payload: bytes, timeout_s: float) -> list[bytes]:
+        return await self.inner.query(key, payload, timeout_s)
+
+    def declare_token(self, key: str) -> Handle:
+        return self.inner.declare_token(key)
+
+    def watch_tokens(self, keyexpr: str, changed: TokenChange) -> Handle:
+        return self.inner.watch_tokens(keyexpr, changed)
+
+    async def close(self) -> None:
+        await self.inner.close()
