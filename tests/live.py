@@ -15,6 +15,7 @@ import numpy as np
 
 from swarmctl.agent.phases import Phase
 from swarmctl.config import Config
+from swarmctl.gossip.faulty import GossipFaults
 from swarmctl.gossip.messages import Action, Command
 from swarmctl.local_fleet import LocalFleet
 
@@ -39,12 +40,16 @@ class LoopThread:
 
 @contextlib.contextmanager
 def flying(
-    config: Config, count: int, monitoring_within_s: float | None = None
+    config: Config,
+    count: int,
+    monitoring_within_s: float | None = None,
+    faults: GossipFaults | None = None,
 ) -> Iterator[Flight]:
     """A LocalFleet of ``count`` drones on its own loop thread, closed on the way out (also
-    after a failure); ``monitoring_within_s``: first wait until every agent monitors."""
+    after a failure); ``monitoring_within_s``: first wait until every agent monitors;
+    ``faults``: each agent on a session of its own through them (LocalFleet)."""
     loop = LoopThread()
-    fleet = LocalFleet(config, count)
+    fleet = LocalFleet(config, count, faults=faults)
     try:
         loop.run(fleet.__aenter__(), 60)
         flight = Flight(loop, fleet)

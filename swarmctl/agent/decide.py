@@ -249,11 +249,13 @@ class Rejoined:
 @dataclass(frozen=True)
 class Relocate:
     point: tuple[float, float]
+    keep_apart: bool = False  # a split's own relocation: its network stays apart
 
 
 @dataclass(frozen=True)
 class TakeChannel:
     channel: int
+    split: bool = False  # founded by the operator's split: kept apart from other networks
 
 
 @dataclass(frozen=True)
@@ -575,7 +577,9 @@ def _command(state: AgentState, c: CommandIn, rules: Rules, out: list[Do]) -> Ag
         elif not c.inside_fence:
             out.append(Answer(False, f"target {c.point} is outside the geofence"))
         else:
-            out += [Relocate(c.point), Log("relocating", {"target": c.point}),
+            # a relocation naming a channel is a split's, from that channel: kept apart
+            keep_apart = c.target_channel is not None
+            out += [Relocate(c.point, keep_apart), Log("relocating", {"target": c.point}),
                     Answer(True, f"relocating channel {c.channel}")]  # fmt: skip
         return state
     if c.action in (Ask.SET_CHANNEL, Ask.MERGE_INTO):
@@ -583,7 +587,8 @@ def _command(state: AgentState, c: CommandIn, rules: Rules, out: list[Do]) -> Ag
             out.append(Answer(False, "no channel given"))
             return state
         role = Role.ROOT if c.target_channel == me else Role.MONITOR
-        out += [TakeChannel(c.target_channel),
+        split = c.action is Ask.SET_CHANNEL and role is Role.ROOT
+        out += [TakeChannel(c.target_channel, split),
                 Log("channel", {"channel": c.target_channel, "root": role is Role.ROOT}),
                 Answer(True, f"channel {c.target_channel} as {role.value}")]  # fmt: skip
         return state

@@ -6,12 +6,19 @@ with ``core.network.elect_root`` (highest announced C, ties to the lowest id), a
 winner's beacon carries a higher epoch than any before it. Two nodes that both think they
 lead a channel settle it by the beacon order (higher epoch, then lower root id), so the
 whole channel ends up following one root even if the members' views differed.
+
+Networks of different channels that meet (a drone of one within R_comm of a drone of the
+other) become one by themselves: the younger channel (later ``founded``, ties: the higher
+channel id) joins the older, each of its drones on its own as it meets a drone already in
+the older one, the rest following their root (SPEC 7's merge, without the operator). Not
+when either network was split off on purpose (``apart``, until a later relocate or a
+merge) or is on its way to a relocation target.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +28,7 @@ from swarmctl.core.network import elect_root
 from swarmctl.gossip.messages import Flag, NodeState, Role, RootBeacon, in_network
 
 ELECTION_RESOLUTION = 0.1  # C rounded to this before comparing; among equals the lowest id wins
+ARRIVED_M = 1.0  # a root's centre this close to its target is no longer on its way
 
 
 def eligible(state: NodeState) -> bool:
@@ -51,6 +59,10 @@ class Membership:
     lattice_t0: float | None = None
     anchored: bool = False  # coverage mode: an elected root takes over the block's target
     elections: int = 0
+    # my network's channel: when it was founded (shared clock, from its root's beacon; None
+    # until heard) and whether it was split off on purpose (see the module's docstring)
+    founded: float | None = None
+    apart: bool = False
 
     @classmethod
     def start(cls, node_id: int, root_id: int, now: float) -> Membership:
@@ -62,13 +74,15 @@ class Membership:
             epoch=1 if is_root else 0,
             root_id=node_id if is_root else None,
             joined_at=now,
+            founded=now if is_root else None,
         )
 
     # --- as root -----------------------------------------------------------------------
     def beacon(self, centre: Vec2, t: float, seq: int) -> RootBeacon:
         return RootBeacon(
-            self.channel, self.node_id, t, seq, centre, self.target, self.epoch, self.lattice_t0
-        )
+            self.channel, self.node_id, t, seq, centre, self.target, self.epoch,
+            self.lattice_t0, self.founded, self.apart,
+        )  # fmt: skip
 
     def begin_lattice(self, now: float) -> None:
         """As root in coverage mode: the network's lattice begins to form now, unless it
@@ -84,7 +98,10 @@ class Membership:
         """Seconds since its network's lattice began to form (0: not yet)."""
         return 0.0 if self.lattice_t0 is None else max(0.0, now - self.lattice_t0)
 
-    def relocate(self, point: Vec2) -> None:
+    def relocate(self, point: Vec2, keep_apart: bool = False) -> None:
+        """A new target; the operator moving the network ends a split's apartness, unless
+        this is the split's own relocation (``keep_apart``)."""
+        self.apart = self.apart and keep_apart
         if point != self.target:
             self.target, self.epoch = point, self.epoch + 1
 
@@ -94,9 +111,10 @@ class Membership:
             self.target, self.epoch = None, self.epoch + 1
 
     # --- commands ----------------------------------------------------------------------
-    def take_channel(self, channel: int, now: float) -> None:
-        """set_channel / merge_into: a new root when ``channel`` is my id, else a monitor
-        that waits for that channel's beacon. Repeating it changes nothing."""
+    def take_channel(self, channel: int, now: float, split: bool = False) -> None:
+        """set_channel / merge_into: a new root when ``channel`` is my id (founding it now;
+        ``split``: the operator's split, kept apart), else a monitor that waits for that
+        channel's beacon. Repeating it changes nothing."""
         as_root = channel == self.node_id
         if channel == self.channel and as_root == self.is_root:
             return
@@ -105,6 +123,41 @@ class Membership:
         self.root_id = self.node_id if as_root else None
         self.root_centre = self.root_target = None
         self.root_heard_at = -math.inf
+        self.founded, self.apart = (now, split) if as_root else (None, False)
+
+    def joins_on_contact(
+        self,
+        pos: Vec2,
+        centre: Vec2,
+        heard: Sequence[NodeState],
+        beacon_of: Callable[[int], RootBeacon | None],
+        reach_m: float,
+    ) -> int | None:
+        """The older channel my network joins by itself, because one of its drones flies
+        within ``reach_m`` of me (at ``pos``; ``centre``: mine, my network's when I am its
+        root); None: stay. Needs both networks' beacons: a channel whose root is not heard
+        is not joined, and my own network decides only once I know its root."""
+        if self.apart or self.founded is None or self._on_its_way(centre):
+            return None
+        mine, best = (self.founded, self.channel), None
+        for s in heard:
+            if s.channel == self.channel or not in_network(s) or math.dist(s.pos, pos) > reach_m:
+                continue
+            b = beacon_of(s.channel)
+            if b is None or b.apart or b.founded is None or b.channel != s.channel:
+                continue
+            if b.target is not None and math.dist(b.centre, b.target) > ARRIVED_M:
+                continue
+            rank = (b.founded, b.channel)
+            if rank < mine and (best is None or rank < best):
+                best = rank
+        return None if best is None else best[1]
+
+    def _on_its_way(self, centre: Vec2) -> bool:
+        """My network's root is heading for a relocation target (an operator's move, a
+        ground station's merge approach): it is not taken in on the way."""
+        target, at = (self.target, centre) if self.is_root else (self.root_target, self.root_centre)
+        return target is not None and (at is None or math.dist(at, target) > ARRIVED_M)
 
     # --- hearing -----------------------------------------------------------------------
     def hear_beacon(self, beacon: RootBeacon | None, heard_at: float) -> None:
@@ -119,6 +172,7 @@ class Membership:
             self.is_root, self.target = False, None  # a better claim: follow it
         self.root_id, self.epoch = beacon.root, beacon.epoch
         self.root_centre, self.root_target = beacon.centre, beacon.target
+        self.founded, self.apart = beacon.founded, beacon.apart
         if beacon.lattice_t0 is not None:  # its age by the root's clock, then on mine
             since = heard_at - (beacon.t - beacon.lattice_t0)
             if self.lattice_t0 is None or since < self.lattice_t0:
@@ -162,6 +216,8 @@ class Membership:
         if winner == self.node_id:  # coverage: the block stays where its root had it
             target = self.root_target if self.anchored else None
             self.is_root, self.root_id, self.target = True, self.node_id, target
+            if self.founded is None:  # its founding never heard: the channel starts again
+                self.founded = now
         else:  # give the winner a root_timeout to be heard before electing again
             self.root_id = winner
         self.root_heard_at = now

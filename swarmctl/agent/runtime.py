@@ -39,7 +39,15 @@ from swarmctl.agent.phases import VF_PHASES, LoopStats, Phase
 from swarmctl.config import Config
 from swarmctl.core.lattice import is_opening
 from swarmctl.geo import Enu
-from swarmctl.gossip.messages import Ack, Command, ControlTrace, Flag, NodeState, in_network
+from swarmctl.gossip.messages import (
+    Ack,
+    Command,
+    ControlTrace,
+    Flag,
+    NodeState,
+    RootBeacon,
+    in_network,
+)
 from swarmctl.gossip.node import GossipNode
 from swarmctl.vehicle.link import VehicleLink
 from swarmctl.vehicle.types import LandedState, Telemetry, VehicleError
@@ -214,6 +222,8 @@ class Agent:
             return
         pos = (tel.position.east_m, tel.position.north_m)
         centre = self.centre or pos
+        if self.settings.join_on_contact:
+            self._join_on_contact(pos, centre, heard, now)
         p = self.params
         own = Own(self.node_id, m.channel, m.is_root, pos, centre)
         if m.is_root and p.square:
@@ -241,6 +251,20 @@ class Agent:
                 self._late_s,
             )
         )  # fmt: skip
+
+    def _join_on_contact(self, pos: Vec2, centre: Vec2, heard: list[NodeState], now: float) -> None:
+        """My network met an older one here: join it (``Membership.joins_on_contact``)."""
+        m = self.membership
+        channel = m.joins_on_contact(
+            pos, centre, heard, self._beacon_of, self.config.uav.comm_range_m
+        )
+        if channel is not None:
+            self.event("met an older network: joining it", channel=channel, left=m.channel)
+            m.take_channel(channel, now)
+
+    def _beacon_of(self, channel: int) -> RootBeacon | None:
+        entry = self.gossip.beacon_entry(channel)
+        return None if entry is None else entry[1]
 
     # --- the safety loop ---------------------------------------------------------------
     def safety_tick(self) -> None:
@@ -355,10 +379,10 @@ class Agent:
                 tel = self.link.latest
                 if self.centre is None and tel is not None:
                     self.centre = (tel.position.east_m, tel.position.north_m)
-            case core.Relocate(point=point):
-                m.relocate(point)
-            case core.TakeChannel(channel=channel):
-                m.take_channel(channel, self._clock())
+            case core.Relocate(point=point, keep_apart=keep_apart):
+                m.relocate(point, keep_apart)
+            case core.TakeChannel(channel=channel, split=split):
+                m.take_channel(channel, self._clock(), split)
             case core.Log(what=what, fields=fields, level=level, once_per=once_per):
                 self.event(what, once_per=once_per, level=level, **fields)
             # an Answer is read by handle_command, the caller of apply

@@ -57,6 +57,9 @@ class AgentSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     isolation_timeout_s: Positive = 10.0  # hear no root and no neighbour this long: hold
     rtl_timeout_s: Positive = 30.0  # still isolated this long after holding: return to launch
     root_timeout_s: Positive = 3.0  # no beacon of my root this long: elect a new one
+    # networks that meet become one by themselves, the younger joining the older (not one
+    # split off on purpose: docs/agent.md "Partitions heal"); off: only the operator merges
+    join_on_contact: bool = True
     low_battery: Annotated[float, Meta(ge=0, le=1)] = 0.25  # below this: leave and return
     leave_announce_s: NonNegative = 2.0  # announce LEAVING this long before returning
     connect_timeout_s: Positive = 30.0  # first heartbeat of the vehicle

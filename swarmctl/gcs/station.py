@@ -154,7 +154,8 @@ class GroundStation:
             sent += rest
             acks.update((await self.send_all(rest, Action.SET_CHANNEL, channel=new)).acks)
         if all(a.ok for a in acks.values()):
-            moved = await self.send(new, Action.RELOCATE, point=area)
+            # naming the channel it leaves: the new network stays apart (docs/agent.md)
+            moved = await self.send(new, Action.RELOCATE, point=area, channel=channel)
             if moved.ok:
                 members = ", ".join(map(str, plan.members))
                 return Outcome("split", acks, f"channel {new}: {members}", channel=new)

@@ -89,6 +89,10 @@ class RootBeacon(_Message, tag="beacon.1"):
     # coverage mode: when (sender's clock) the network's lattice began to form; its net
     # opens from there (core.lattice), None: not begun, or not coverage mode
     lattice_t0: float | None = None
+    # when (sender's clock) the channel was founded, kept through elections: of two
+    # networks that meet, the older takes the other in (agent.membership); None: unknown
+    founded: float | None = None
+    apart: bool = False  # split off on purpose: joins no other network, nor is joined, by itself
 
 
 class Command(_Message, tag="cmd.1"):
@@ -169,10 +173,10 @@ def _finite(msg: Message) -> bool:
     if isinstance(msg, NodeState):
         values = (msg.t, *msg.pos, *msg.centre, *msg.vel, msg.alt_m, msg.cohesion)
     elif isinstance(msg, RootBeacon):
-        lattice = () if msg.lattice_t0 is None else (msg.lattice_t0,)
-        if lattice and not msg.lattice_t0 <= msg.t:
-            return False  # a lattice begun after its own beacon was sent: no information
-        values = (msg.t, *msg.centre, *(msg.target or ()), *lattice)
+        since = tuple(v for v in (msg.lattice_t0, msg.founded) if v is not None)
+        if not all(v <= msg.t for v in since):
+            return False  # a lattice begun (a channel founded) after the beacon was sent
+        values = (msg.t, *msg.centre, *(msg.target or ()), *since)
     elif isinstance(msg, Command):
         values = (msg.t, *(msg.point or ()))
     elif isinstance(msg, Detection):

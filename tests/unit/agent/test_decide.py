@@ -593,8 +593,17 @@ def test_set_channel_and_merge(channel, role):
     for action in (Action.SET_CHANNEL, Action.MERGE_INTO):
         out = Drive().flying().command(action, target_channel=channel)
         assert answers(out) == [(True, f"channel {channel} as {role}")]
-        assert core.TakeChannel(channel) in out
+        # founding a channel by set_channel is the operator's split: kept apart
+        split = action is Action.SET_CHANNEL and role == "root"
+        assert core.TakeChannel(channel, split) in out
     assert answers(Drive().command(Action.SET_CHANNEL)) == [(False, "no channel given")]
+
+
+@pytest.mark.parametrize(("target_channel", "kept"), [(None, False), (4, True)])
+def test_a_relocation_naming_a_channel_is_a_splits_and_keeps_it_apart(target_channel, kept):
+    out = Drive().flying().command(Action.RELOCATE, point=(10.0, 10.0), is_root=True,
+                                   target_channel=target_channel)  # fmt: skip
+    assert core.Relocate((10.0, 10.0), kept) in out
 
 
 # --- the table -----------------------------------------------------------------------------

@@ -51,7 +51,8 @@ def test_start_as_root_or_monitor():
     assert member.root_id is None and member.root_centre is None
     assert member.root_heard_at == -math.inf
     b = root.beacon((10.0, 20.0), 7.0, 3)
-    assert b == RootBeacon(0, 0, 7.0, 3, (10.0, 20.0), None, 1)
+    assert b == RootBeacon(0, 0, 7.0, 3, (10.0, 20.0), None, 1, founded=5.0)
+    assert member.founded is None  # until its root's beacon says
 
 
 def test_relocate_bumps_the_epoch_once_per_new_target():
@@ -323,3 +324,91 @@ def test_an_elected_root_keeps_the_blocks_target_in_coverage_mode_only():
         m.hear_beacon(beacon(0, 0, epoch=2, target=(400.0, 410.0)), 1.0)
         assert m.elect([], my_cohesion=10.0, now=10.0) == 3
         assert m.is_root and m.target == expected
+
+
+# --- networks that meet (partitions heal) ------------------------------------------------
+def network(
+    channel: int, root: int, founded: float, *, apart=False, target=None, centre=(50.0, 60.0)
+) -> RootBeacon:
+    return RootBeacon(channel, root, 1.0, 1, centre, target, 1, None, founded, apart)
+
+
+def member_of(b: RootBeacon, node: int = 9) -> Membership:
+    m = Membership.start(node, b.root, now=0.0)
+    m.hear_beacon(b, heard_at=1.0)
+    return m
+
+
+def at(node: int, channel: int, x: float, flags: Flag = Flag.NONE) -> NodeState:
+    s = state(node, channel, flags=flags)
+    return NodeState(**{**{f: getattr(s, f) for f in s.__struct_fields__}, "pos": (x, 0.0)})
+
+
+YOUNG, OLD = network(5, 5, founded=200.0), network(0, 0, founded=100.0)
+BEACONS = {5: YOUNG, 0: OLD}.get
+
+
+def test_the_younger_network_joins_the_older_one_it_meets():
+    m = member_of(YOUNG)
+    assert (m.founded, m.apart) == (200.0, False)  # from its root's beacon
+    heard = [at(1, 0, 50.0), at(2, 5, 10.0)]
+    assert m.joins_on_contact((0.0, 0.0), (0.0, 0.0), heard, BEACONS, reach_m=60.0) == 0
+    # out of reach, or only drones not in the network: nothing
+    assert m.joins_on_contact((0.0, 0.0), (0.0, 0.0), heard, BEACONS, reach_m=40.0) is None
+    landed = [at(1, 0, 50.0, Flag.ON_GROUND)]
+    assert m.joins_on_contact((0.0, 0.0), (0.0, 0.0), landed, BEACONS, 60.0) is None
+    # the older one never joins the younger
+    old = member_of(OLD, node=3)
+    assert old.joins_on_contact((0.0, 0.0), (0.0, 0.0), [at(2, 5, 1.0)], BEACONS, 60.0) is None
+
+
+def test_equal_age_goes_to_the_lower_channel_and_the_oldest_of_several_wins():
+    twin = network(2, 2, founded=200.0)
+    beacons = {5: YOUNG, 2: twin, 0: OLD}.get
+    m = member_of(YOUNG)
+    assert m.joins_on_contact((0.0, 0.0), (0.0, 0.0), [at(1, 2, 5.0)], beacons, 60.0) == 2
+    heard = [at(1, 2, 5.0), at(3, 0, 30.0)]
+    assert m.joins_on_contact((0.0, 0.0), (0.0, 0.0), heard, beacons, 60.0) == 0
+
+
+def test_a_network_split_off_on_purpose_stays_apart_until_relocated_again():
+    root = Membership.start(7, 0, now=0.0)
+    root.take_channel(7, now=300.0, split=True)  # the ground station's split
+    assert root.is_root and (root.founded, root.apart) == (300.0, True)
+    root.relocate((500.0, 500.0), keep_apart=True)  # the split's own relocation
+    b = root.beacon((500.0, 500.0), 301.0, 1)
+    assert b.apart and b.founded == 300.0
+    near_old = [at(1, 0, 5.0)]
+    assert root.joins_on_contact((0.0, 0.0), (500.0, 500.0), near_old, BEACONS, 60.0) is None
+    # and the older network does not take a split-off network's drones in either
+    split_member = member_of(b)
+    assert split_member.apart
+    assert split_member.joins_on_contact((0, 0), (0, 0), near_old, BEACONS, 60.0) is None
+    root.relocate((10.0, 0.0))  # the operator moves it again: the split is forgotten
+    assert not root.apart
+    # on its way it is not taken in; arrived, it joins the older network it meets
+    assert root.joins_on_contact((0.0, 0.0), (300.0, 0.0), near_old, BEACONS, 60.0) is None
+    root.reached((10.0, 0.0))
+    assert root.joins_on_contact((0.0, 0.0), (10.0, 0.0), near_old, BEACONS, 60.0) == 0
+
+
+def test_networks_on_their_way_or_unknown_are_not_joined():
+    m = member_of(YOUNG)
+    moving = network(0, 0, founded=100.0, target=(400.0, 0.0), centre=(0.0, 0.0))
+    unknown = RootBeacon(0, 0, 1.0, 1, (0.0, 0.0), None, 1)  # an older agent: no founding
+    for b in (moving, unknown, None):
+        beacons = {5: YOUNG, 0: b}.get
+        assert m.joins_on_contact((0.0, 0.0), (0.0, 0.0), [at(1, 0, 5.0)], beacons, 60.0) is None
+    waiting = Membership.start(9, 5, now=0.0)  # its own root not heard yet: no decision
+    assert waiting.joins_on_contact((0, 0), (0, 0), [at(1, 0, 5.0)], BEACONS, 60.0) is None
+
+
+def test_an_elected_root_keeps_its_networks_founding_and_apartness():
+    m = member_of(network(5, 5, founded=200.0, apart=True), node=6)
+    m.elect([state(6, 5, cohesion=40.0)], my_cohesion=50.0, now=10.0)
+    assert m.is_root and (m.founded, m.apart) == (200.0, True)
+    b = m.beacon((0.0, 0.0), 11.0, 1)
+    assert (b.founded, b.apart) == (200.0, True)
+    orphan = Membership.start(8, 5, now=0.0)  # never heard the root: the channel starts again
+    orphan.elect([state(9, 5)], my_cohesion=50.0, now=12.0)
+    assert orphan.is_root and orphan.founded == 12.0

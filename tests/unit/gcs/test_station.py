@@ -164,7 +164,7 @@ def test_split_founds_the_channel_then_moves_members_then_relocates():
         assert f.calls() == [
             (8, Action.SET_CHANNEL, 8),
             (4, Action.SET_CHANNEL, 8),
-            (8, Action.RELOCATE, None),
+            (8, Action.RELOCATE, 0),  # naming the channel it leaves: kept apart
         ]
         assert f.got(8)[-1].point == AREA
         assert all(not f.got(n) for n in LATTICE if n not in (8, 4))
@@ -218,7 +218,7 @@ def test_split_relocate_refused_by_new_root_rolls_back_all():
         assert calls[:3] == [
             (8, Action.SET_CHANNEL, 8),
             (4, Action.SET_CHANNEL, 8),
-            (8, Action.RELOCATE, None),
+            (8, Action.RELOCATE, 0),  # naming the channel it leaves: kept apart
         ]
         assert sorted(calls[3:]) == [(4, Action.SET_CHANNEL, 0), (8, Action.SET_CHANNEL, 0)]
         for n in (8, 4):

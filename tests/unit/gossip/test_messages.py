@@ -106,3 +106,12 @@ def test_a_beacon_carries_its_lattice_time_and_a_non_finite_one_is_dropped():
     assert decode(encode(RootBeacon(0, 0, 1234.0, 3, (700.0, 700.0), None, 1))).lattice_t0 is None
     for bad in (math.nan, math.inf, -math.inf, 1235.0):  # the last: begun after it was sent
         assert decode(encode(msgspec.structs.replace(b, lattice_t0=bad))) is None, bad
+
+
+def test_a_beacon_carries_its_channels_founding_and_apartness_and_old_ones_still_read():
+    b = RootBeacon(7, 7, 1234.0, 3, (700.0, 700.0), None, 2, None, 1200.0, True)
+    assert decode(encode(b)) == b
+    old = msgspec.msgpack.encode(["beacon.1", 0, 0, 1234.0, 3, [700.0, 700.0], None, 1, None])
+    assert (decode(old).founded, decode(old).apart) == (None, False)  # before the fields
+    for bad in (math.nan, math.inf, 1235.0):  # the last: founded after it was sent
+        assert decode(encode(msgspec.structs.replace(b, founded=bad))) is None, bad

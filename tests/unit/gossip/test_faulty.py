@@ -1,0 +1,93 @@
+"""A FaultyTransport loses and cuts what its session receives, as a drill asks, seeded."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from swarmctl.gossip.faulty import FaultyTransport, GossipFaults, peek
+from swarmctl.gossip.messages import Ack, Action, Command, NodeState, Role, encode
+from swarmctl.gossip.node import GossipNode, NoAnswer
+from swarmctl.gossip.security import FleetKey, Signer
+from swarmctl.gossip.settings import GossipSettings
+from swarmctl.gossip.transport import MemoryBus, MemoryTransport
+
+KEY = FleetKey(b"f" * 32)
+SETTINGS = GossipSettings(fleet="faulty")
+
+
+def state(node: int, seq: int, x: float = 0.0) -> NodeState:
+    return NodeState(node, 0, Role.MONITOR, time.time(), seq, (x, 0.0), (x, 0.0), (0.0, 0.0),
+                     20.0, 1.0, 0.9, "guided")  # fmt: skip
+
+
+async def deliveries(faults: GossipFaults, payloads: list[bytes], node: int = 3, seed: int = 0):
+    bus = MemoryBus()
+    got: list[bytes] = []
+    receiver = FaultyTransport(MemoryTransport(bus), faults, node=node, seed=seed)
+    receiver.subscribe("t/**", lambda key, payload: got.append(payload))
+    sender = MemoryTransport(bus)
+    for p in payloads:
+        sender.put("t/x", p)
+    await asyncio.sleep(0.05)
+    return got
+
+
+def test_losses_are_the_share_asked_for_and_the_same_with_the_same_seed():
+    payloads = [bytes([i % 256, i // 256]) for i in range(2000)]
+    a = asyncio.run(deliveries(GossipFaults(loss=0.3), payloads))
+    b = asyncio.run(deliveries(GossipFaults(loss=0.3), payloads))
+    other_drone = asyncio.run(deliveries(GossipFaults(loss=0.3), payloads, node=4))
+    assert a == b  # seeded: the same drone loses the same messages
+    assert a != other_drone  # each drone's radio on its own
+    assert 0.27 <= 1 - len(a) / len(payloads) <= 0.33
+    faults = GossipFaults(loss=0.0)
+    assert asyncio.run(deliveries(faults, payloads)) == payloads and not faults.counters
+
+
+def test_a_cut_sees_the_receiver_and_the_message_inside_its_signature():
+    signer = Signer(KEY, time.time)
+    east, west = signer.seal(encode(state(1, 1, x=500.0))), signer.seal(encode(state(2, 1)))
+    seen = []
+
+    def cut(receiver, key, msg):
+        seen.append((receiver, key, msg.id if msg is not None else None))
+        return isinstance(msg, NodeState) and msg.pos[0] > 100.0
+
+    faults = GossipFaults(cut=cut)
+    got = asyncio.run(deliveries(faults, [east, west, b"junk"]))
+    assert got == [west, b"junk"]  # junk is the gossip's to refuse, not the cut's
+    assert seen == [(3, "t/x", 1), (3, "t/x", 2), (3, "t/x", None)]
+    assert faults.counters == {"cut": 1}
+    assert peek(encode(state(5, 1))).id == 5 and peek(b"\x00") is None
+
+
+def test_a_lost_command_is_not_answered_and_the_sender_times_out():
+    async def main() -> None:
+        bus = MemoryBus()
+        faults = GossipFaults(loss=1.0)
+        drone = GossipNode(FaultyTransport(MemoryTransport(bus), faults, node=1), SETTINGS, KEY,
+                           node_id=1)  # fmt: skip
+        await drone.start()
+        answered = []
+
+        async def handle(cmd: Command) -> Ack:
+            answered.append(cmd.id)
+            return Ack(cmd.id, 1, True, "ok")
+
+        drone.serve_commands(handle)
+        ground = GossipNode(MemoryTransport(bus), SETTINGS, KEY, None)
+        await ground.start()
+        cmd = Command("c-1", 1, Action.HOLD, time.time())
+        with pytest.raises(NoAnswer):
+            await ground.command(cmd, 0.3)
+        assert answered == [] and faults.counters["lost"] >= 1
+        faults.loss = 0.0  # the radio back: the same command is answered
+        ack = await ground.command(cmd, 1.0)
+        assert ack.ok and answered == ["c-1"]
+        await ground.close()
+        await drone.close()
+
+    asyncio.run(main())
