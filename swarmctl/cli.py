@@ -23,6 +23,7 @@ DEFAULT_CONFIG = Path("configs/paper.yaml")
 LIVE_CONFIG = Path("configs/live.yaml")
 ALGORITHM_NAMES = tuple(ALGORITHMS)
 EVENT_MODELS = tuple(m.value for m in EventModel)
+MAX_ID = 2**31 - 1  # node ids travel as NodeId (swarmctl.gossip.messages): below 2**31
 
 
 def _prepare_output(path: Path, option: str) -> Path:
@@ -475,7 +476,7 @@ def _fly(
 
 
 @cli.command()
-@click.option("--id", "node_id", type=click.IntRange(min=0), required=True, help="Node id.")
+@click.option("--id", "node_id", type=click.IntRange(0, MAX_ID), required=True, help="Node id.")
 @click.option("--vehicle", required=True, help="Vehicle connection, e.g. udpout:127.0.0.1:14540.")
 @config_option
 @set_option
@@ -494,7 +495,7 @@ def agent(node_id, vehicle, config_path, overrides, zenoh_file, connect, listen,
     help="Vehicle connection with {port} (base-port + i) and/or {id}.",
 )
 @click.option("--base-port", type=click.IntRange(1, 65535), default=14540, show_default=True)
-@click.option("--first-id", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--first-id", type=click.IntRange(0, MAX_ID), default=0, show_default=True)
 @click.option(
     "--processes",
     type=click.IntRange(min=1),
@@ -525,6 +526,8 @@ def launch(
     if processes is not None and processes > count:
         raise UserError(f"--processes {processes}: more processes than agents ({count})")
     processes = processes or default_processes(count)
+    if first_id + count - 1 > MAX_ID:
+        raise UserError(f"--first-id {first_id} + --count {count} runs past node id {MAX_ID}")
     if base_port + count - 1 > 65535:
         raise UserError(f"--base-port {base_port} + --count {count} runs past port 65535")
     ids = list(range(first_id, first_id + count))

@@ -28,6 +28,7 @@ from swarmctl.gossip.messages import (
     RootBeacon,
     decode,
     encode,
+    sane,
 )
 from swarmctl.gossip.security import FleetKey, Rejected, Signer, Verifier
 from swarmctl.gossip.settings import GossipSettings
@@ -191,6 +192,9 @@ class GossipHub:
         msg = decode(payload)
         if msg is None:
             self.refuse("malformed", key)
+        elif not sane(msg):  # well-formed, even signed, but values no drone could mean
+            self.refuse("hostile", key)
+            return None
         return msg
 
     def _keyed(self, key: str, payload: bytes, kind: type, field: str) -> Message | None:
@@ -237,21 +241,29 @@ class GossipHub:
         self._beacons[msg.channel] = (now, msg)
 
     def _on_detection(self, key: str, payload: bytes) -> None:
-        self._dispatch(key, payload, Detection, self.detection_listeners)
+        self._dispatch(key, payload, Detection, self.detection_listeners, "node")
 
     def on_trace(self, key: str, payload: bytes) -> None:
-        self._dispatch(key, payload, ControlTrace, self.trace_listeners)
+        self._dispatch(key, payload, ControlTrace, self.trace_listeners, "node")
 
     def on_log(self, key: str, payload: bytes) -> None:
         self._dispatch(key, payload, (Command, Ack), self.log_listeners)
 
-    def _dispatch(self, key: str, payload: bytes, kind: type | tuple, listeners: list) -> None:
-        msg = self.open(key, payload, self.settings.sign_states)
-        if isinstance(msg, kind):
+    def _dispatch(
+        self, key: str, payload: bytes, kind: type | tuple, listeners: list, field: str = ""
+    ) -> None:
+        """To ``listeners`` if it is a ``kind`` (and its ``field`` is the id its key ends
+        with: node 3's detection on node 2's key is refused)."""
+        if field:
+            msg = self._keyed(key, payload, kind, field)
+        else:
+            msg = self.open(key, payload, self.settings.sign_states)
+            if msg is not None and not isinstance(msg, kind):
+                self.refuse("mismatched", key)
+                return
+        if msg is not None:
             for listener in listeners:
                 listener(msg)
-        elif msg is not None:
-            self.refuse("mismatched", key)
 
     def _on_token(self, key: str, alive: bool) -> None:
         node = Keys.last_int(key)

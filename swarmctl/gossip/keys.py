@@ -87,6 +87,10 @@ class Keys:
 
     @staticmethod
     def last_int(key: str) -> int | None:
-        """The node id or channel at the end of a key, if it is one."""
+        """The node id or channel at the end of a key, if it is one, written as ``state``
+        and ``alive`` write it: ASCII digits (``"²".isdigit()`` is true and ``int("²")``
+        raises), at most 10 (an id is below 2**31; ``int`` raises on 4300 digits), no
+        leading zero (``alive/007`` withdrawn must not make node 7 look gone)."""
         tail = key.rsplit("/", 1)[-1]
-        return int(tail) if tail.isdigit() else None
+        digits = len(tail) <= 10 and tail.isascii() and tail.isdigit()
+        return int(tail) if digits and (tail[0] != "0" or tail == "0") else None

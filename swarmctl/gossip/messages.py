@@ -182,3 +182,58 @@ def _finite(msg: Message) -> bool:
     else:
         values = ()
     return all(math.isfinite(v) for v in values)
+
+
+# --- hostile values ----------------------------------------------------------------------
+# Bounds a correctly signed message must keep to be taken. ``decode`` drops NaN and inf;
+# these catch the finite absurdities a buggy or compromised fleet member can still sign:
+# a centre at 1e308 m, an epoch of 2**64 - 1 (a member that follows it and is then elected
+# overflows the beacon encoder: no beacons any more), a 1 MB command id kept in the
+# answered-commands cache. Wide enough never to refuse a real drone: any point of the Earth
+# is within 1.3e7 m of the fleet origin, MAVLink's int8 battery percent reaches 1.27.
+MAX_COORD_M = 1e8  # positions, centres, targets, points, altitudes; cohesion too
+MAX_SPEED_M_S = 1e3  # announced velocities (MAVLink's int16 cm/s reaches 327 m/s)
+MAX_TIME_S = 1e11  # message clocks: the year 5138 on the Unix clock
+MAX_COUNT = 2**53  # seq, epoch: exact as floats, never reached by counting
+MAX_FLAGS = 2**31
+MAX_BATTERY = 2.0  # 0..1 with slack; NaN (unknown) passes
+MAX_TEXT = 256  # mode, phase, command id, detection kind
+
+
+def _in(v: Vec2, limit: float) -> bool:
+    """Both components within +-limit (False for NaN: every comparison with it is)."""
+    return -limit <= v[0] <= limit and -limit <= v[1] <= limit
+
+
+def sane(msg: Message) -> bool:
+    """Whether ``msg``'s values are ones a drone could mean (the hub drops the rest as
+    "refused hostile"). Runs for every message: plain comparisons, about a microsecond."""
+    m, t = MAX_COORD_M, MAX_TIME_S
+    if isinstance(msg, NodeState):
+        return (
+            _in(msg.pos, m) and _in(msg.centre, m) and _in(msg.vel, MAX_SPEED_M_S)
+            and -m <= msg.alt_m <= m and -m <= msg.cohesion <= m
+            and not abs(msg.battery) > MAX_BATTERY and -t <= msg.t <= t
+            and 0 <= msg.seq <= MAX_COUNT and 0 <= msg.flags < MAX_FLAGS
+            and len(msg.mode) <= MAX_TEXT and len(msg.phase) <= MAX_TEXT
+        )  # fmt: skip
+    if isinstance(msg, RootBeacon):
+        return (
+            _in(msg.centre, m) and (msg.target is None or _in(msg.target, m))
+            and -t <= msg.t <= t and (msg.lattice_t0 is None or -t <= msg.lattice_t0 <= t)
+            and 0 <= msg.seq <= MAX_COUNT and 0 <= msg.epoch <= MAX_COUNT
+        )  # fmt: skip
+    if isinstance(msg, Command):
+        return (
+            -t <= msg.t <= t and (msg.point is None or _in(msg.point, m))
+            and 0 < len(msg.id) <= MAX_TEXT
+        )  # fmt: skip
+    if isinstance(msg, Detection):
+        return (
+            -t <= msg.t <= t and _in(msg.pos, m) and _in(msg.target, m)
+            and len(msg.kind) <= MAX_TEXT
+        )  # fmt: skip
+    if isinstance(msg, ControlTrace):  # the debug topic: finite (a NaN breaks JSON views)
+        values = (msg.t, *msg.v_vf, *msg.v_separation, msg.late_s)
+        return msg.neighbours >= 0 and all(math.isfinite(v) for v in values)
+    return True  # an Ack: only its command's sender reads it

@@ -26,6 +26,7 @@ from swarmctl.gossip.messages import (
     RootBeacon,
     decode,
     encode,
+    sane,
 )
 from swarmctl.gossip.security import FleetKey, Rejected
 from swarmctl.gossip.settings import GossipSettings
@@ -236,10 +237,15 @@ class GossipNode:
             self._hub.refuse("malformed", key)
             reply(self._hub.seal_ack(Ack("", me, False, "malformed command")))
             return
+        if not sane(cmd):  # e.g. a point at 1e308 m or a 1 MB id (kept in _answered)
+            self._hub.refuse("hostile", key)
+            reply(self._hub.seal_ack(Ack("", me, False, "hostile values in command")))
+            return
         if cmd.id in self._answered:  # sealed afresh: a reused nonce would look replayed
             reply(self._hub.seal_ack(self._answered[cmd.id]))
             return
         if cmd.target != me:
+            self._hub.refuse("mismatched", key)
             reply(self._hub.seal_ack(Ack(cmd.id, me, False, f"command is for node {cmd.target}")))
             return
         if self._handler is None:

@@ -56,6 +56,7 @@ os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")  # not "all": see the 
 from pymavlink import mavutil  # must see MAVLINK20 and MAVLINK_DIALECT first
 
 M = mavutil.mavlink
+_LAT_MAX, _LON_MAX = 90 * 10**7, 180 * 10**7  # GLOBAL_POSITION_INT's degE7
 _log = logging.getLogger(__name__)
 COMPONENT = M.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 
@@ -583,6 +584,9 @@ class PymavlinkLink:
         elif kind in _KEPT:
             self._msgs[kind] = msg
         elif kind == "GLOBAL_POSITION_INT":
+            if not (-_LAT_MAX <= msg.lat <= _LAT_MAX and -_LON_MAX <= msg.lon <= _LON_MAX):
+                self.counters["bad_position"] += 1  # corrupt (or INT32_MAX, "unknown"): a
+                return  # finite position thousands of km off would be flown back from
             self._msgs[kind] = msg
             if msg.lat != 0 or msg.lon != 0:  # (0, 0): no position yet, not a place
                 self._publish(msg)
