@@ -15,6 +15,7 @@ import random
 import secrets
 import socket
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -95,6 +96,9 @@ class LocalFleet:
     # through a FaultyTransport, so each drone's radio loses and is cut on its own
     faults: GossipFaults | None = None
     seed: int = 0  # of the faults' losses
+    # called on every agent before its task starts (a drill wraps ``handle_command`` here,
+    # before ``Agent.run`` hands it to the gossip node)
+    prepare: Callable[[Agent], None] | None = None
     agents: list[Agent] = field(default_factory=list)
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
     mock: FleetThread | None = None
@@ -138,6 +142,9 @@ class LocalFleet:
             self.agents = await start_agents(self.config, range(self.count), vehicles, self.zenoh)
         else:
             await self._start_faulty_agents(vehicles)
+        if self.prepare is not None:
+            for agent in self.agents:
+                self.prepare(agent)
         self.tasks = [
             asyncio.create_task(run_agent(a), name=f"agent {a.node_id}") for a in self.agents
         ]

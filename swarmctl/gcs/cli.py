@@ -231,11 +231,18 @@ for _action in (Action.TAKEOFF, Action.HOLD, Action.RESUME, Action.LAND, Action.
     default=None,
     help="Stop after this many seconds (default: until Ctrl-C).",
 )
+@click.option(
+    "--append",
+    is_flag=True,
+    help="Continue FILE if it holds a recording of the same fleet and field (a restarted "
+    "recorder: one recording per flight); without it an existing FILE is refused.",
+)
 @click.pass_obj
-def record(ctx: Context, out: Path, duration: float | None) -> None:
+def record(ctx: Context, out: Path, duration: float | None, append: bool) -> None:
     """Write every state, beacon, trace, detection, command and Ack to FILE (JSON lines)."""
 
-    recorder = open_recorder(out, ctx.config, ctx.config_path)  # before connecting: fail fast
+    # before connecting: fail fast
+    recorder = open_recorder(out, ctx.config, ctx.config_path, append=append)
 
     async def job(station):
         # Ctrl-C or SIGTERM ends the recording cleanly (said once they are caught)
@@ -336,12 +343,15 @@ async def _until_stopped(duration: float | None, ready: Callable[[], None]) -> N
             loop.remove_signal_handler(sig)
 
 
-def open_recorder(path: Path, config: Config, config_path: Path | None = None) -> Recorder:
+def open_recorder(
+    path: Path, config: Config, config_path: Path | None = None, append: bool = False
+) -> Recorder:
     import time
 
     from swarmctl.gcs.recording import Recorder, header_for
 
     try:
-        return Recorder.open_with(path, header_for(config, config_path, time.time()))
+        header = header_for(config, config_path, time.time())
+        return Recorder.open_with(path, header, append=append)
     except (OSError, ValueError) as err:
         raise UserError(f"--out {path}: {err}") from None

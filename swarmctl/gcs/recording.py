@@ -17,6 +17,17 @@ Format (``version`` 1)::
 float (an unknown battery) as ``null``; the reader turns such nulls back into NaN.
 ``circle_radius_m`` (R_circle, for a map to draw the drones' circles) came later: it is
 optional, so recordings without it still read as version 1.
+
+A restarted recorder continues the flight's one recording (``Recorder.open_with(...,
+append=True)``, ``swarmctl gcs record --append``) when the file's header is of the same
+fleet and field (the ``started`` and ``config`` of the first recorder stay). A torn last
+line the crash left is closed with a newline, so it costs only itself (read as skipped),
+and the restart is one line the reader keeps in ``Recording.resumed``::
+
+    {"kind": "resume", "t": 1717000100.5}
+
+``t``: the restarted recorder's wall clock when it opened the file; what the fleet said
+between the last line before it and the first after it was not heard.
 """
 
 from __future__ import annotations
@@ -107,13 +118,23 @@ def orbit_radius(config: Config, coverage: bool | None = None) -> float:
 class Recorder:
     """Writes a recording; ``counts`` says how many messages of each kind it wrote."""
 
-    def __init__(self, path: Path, file: IO[str], header: Header, clock: Callable[[], float]):
+    def __init__(
+        self,
+        path: Path,
+        file: IO[str],
+        header: Header,
+        clock: Callable[[], float],
+        resumed: bool = False,
+    ):
         self.path, self.header = path, header
         self._file, self._clock = file, clock
         self._lock = threading.Lock()  # listeners may be called from any thread
         self._last_sync = -math.inf
         self.counts: Counter[str] = Counter()
-        self._write_line(msgspec.json.encode(header).decode())
+        if resumed:  # the file has its header: say where this recorder took over
+            self._write_line(msgspec.json.encode(Resume(t=float(clock()))).decode())
+        else:
+            self._write_line(msgspec.json.encode(header).decode())
         self._sync(force=True)
 
     @classmethod
@@ -144,9 +165,16 @@ class Recorder:
 
     @classmethod
     def open_with(
-        cls, path: str | Path, header: Header, clock: Callable[[], float] = time.time
+        cls,
+        path: str | Path,
+        header: Header,
+        clock: Callable[[], float] = time.time,
+        append: bool = False,
     ) -> Recorder:
-        """Start a recording with a ready header (see ``header_for``)."""
+        """Start a recording with a ready header (see ``header_for``). ``append``: an
+        existing recording of the same fleet and field is continued (its header kept, a
+        torn last line closed, a resume line written); without it a non-empty file is
+        refused."""
         path = Path(path)
         try:  # the reader would refuse it: refuse it before the flight, not after
             header = msgspec.convert(msgspec.to_builtins(header), Header)
@@ -156,10 +184,17 @@ class Recorder:
             file = path.open("a", encoding="utf-8")  # "a": never truncates what is there
         except OSError as err:
             raise ValueError(f"{path}: cannot write recording ({err.strerror})") from None
-        if file.tell() > 0:
+        if file.tell() == 0:
+            return cls(path, file, header, clock)
+        if not append:
             file.close()
             raise ValueError(f"{path}: recording already exists and is not empty; not overwriting")
-        return cls(path, file, header, clock)
+        try:
+            kept = _continuable(path, header)
+        except BaseException:
+            file.close()
+            raise
+        return cls(path, file, kept, clock, resumed=True)
 
     def write(self, msg: Message, t: float | None = None) -> None:
         """Append one message heard at ``t`` (default: now on the recorder's clock)."""
@@ -213,6 +248,7 @@ class Recording:
     header: Header
     lines: list[tuple[float, Message]] = field(default_factory=list)
     skipped: int = 0  # lines that were not a valid message (torn, garbage, unknown kind)
+    resumed: list[float] = field(default_factory=list)  # when a restarted recorder took over
 
     def counts(self) -> Counter[str]:
         return Counter(kind_of(m) for _, m in self.lines)
@@ -228,10 +264,12 @@ def read_recording(path: str | Path) -> Recording:
                 if not row.strip():
                     continue
                 parsed = _message_line(row)
-                if parsed is None:
-                    rec.skipped += 1
-                else:
+                if parsed is not None:
                     rec.lines.append(parsed)
+                elif (resumed := _resume_line(row)) is not None:
+                    rec.resumed.append(resumed)
+                else:
+                    rec.skipped += 1
     except OSError as err:
         raise ValueError(f"{path}: cannot read recording ({err.strerror})") from None
     return rec
@@ -240,6 +278,45 @@ def read_recording(path: str | Path) -> Recording:
 class _Kind(msgspec.Struct):
     kind: str = ""
     version: int = 0
+
+
+class Resume(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The line a restarted recorder writes before its first message (``append``)."""
+
+    kind: Literal["resume"] = "resume"
+    t: float  # its wall clock when it took over
+
+
+_resume_decoder = msgspec.json.Decoder(Resume)
+# what a restarted recorder must agree on with the recording it continues
+_SAME = ("fleet", "field", "sensing_range_m", "comm_range_m", "dt_s", "circle_radius_m")
+
+
+def _resume_line(row: bytes) -> float | None:
+    try:
+        t = _resume_decoder.decode(row).t
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    return t if math.isfinite(t) else None
+
+
+def _continuable(path: Path, header: Header) -> Header:
+    """The header of the recording at ``path`` if a recorder with ``header`` may continue
+    it (one-line ValueError if not); a torn last line is closed with a newline first."""
+    with path.open("rb+") as f:
+        there = _header(path, f.readline())
+        differ = [k for k in _SAME if getattr(there, k) != getattr(header, k)]
+        if differ:
+            what = ", ".join(f"{k} {getattr(there, k)!r} (here {getattr(header, k)!r})"
+                             for k in differ)  # fmt: skip
+            raise ValueError(f"{path}: cannot append: the recording is of another fleet or "
+                             f"field: {what}")  # fmt: skip
+        f.seek(-1, os.SEEK_END)
+        if f.read(1) != b"\n":  # the crash tore the last line: it stays, skipped alone
+            f.write(b"\n")
+            f.flush()
+            os.fsync(f.fileno())
+    return there
 
 
 def _header(path: Path, row: bytes) -> Header:

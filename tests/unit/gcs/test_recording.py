@@ -238,3 +238,94 @@ def test_attach_records_what_a_ground_station_hears(tmp_path):
     assert rec.counts == expected
     back = read_recording(path)
     assert back.counts() == expected and {t for t, _ in back.lines} == {2000.0}
+
+
+def test_append_continues_the_recording_after_a_torn_tail(tmp_path):
+    """A restarted recorder (``append``) keeps the one header, closes the line the crash
+    tore (it costs only itself) and says where it took over."""
+    path = tmp_path / "flight.jsonl"
+    with open_rec(path) as rec:
+        rec.write(MESSAGES[0], 1001.0)
+        rec.write(MESSAGES[2], 1002.0)
+    with path.open("a") as f:
+        f.write('{"t":1003.0,"msg":' + to_json(MESSAGES[0])[:25])  # killed mid-line
+    header = read_recording(path).header
+    again = Recorder.open_with(path, header_for_same(header), clock=lambda: 1010.0, append=True)
+    with again:
+        again.write(MESSAGES[3], 1011.0)
+    assert again.header == header  # the first recorder's, started included
+    back = read_recording(path)
+    assert back.header == header and back.skipped == 1  # the torn line alone
+    assert [t for t, _ in back.lines] == [1001.0, 1002.0, 1011.0]
+    assert back.resumed == [1010.0]
+    assert path.read_text().count('"kind":"header"') == 1
+    assert path.read_text().splitlines()[-2] == '{"kind":"resume","t":1010.0}'
+
+
+def header_for_same(header: Header) -> Header:
+    """A second recorder's header: the same fleet and field, its own start and config."""
+    return msgspec.structs.replace(header, started=header.started + 10, config="other.yaml")
+
+
+def test_append_to_a_whole_file_or_a_new_one(tmp_path):
+    path = tmp_path / "flight.jsonl"
+    with open_rec(path) as rec:
+        rec.write(MESSAGES[0], 1001.0)
+    size = path.stat().st_size
+    header = read_recording(path).header
+    Recorder.open_with(path, header, clock=lambda: 1005.0, append=True).close()
+    assert path.read_bytes()[size:] == b'{"kind":"resume","t":1005.0}\n'  # no extra newline
+    assert read_recording(path).skipped == 0
+    fresh = tmp_path / "new.jsonl"
+    Recorder.open_with(fresh, header, append=True).close()  # nothing to continue: a header
+    assert read_recording(fresh).header == header and read_recording(fresh).resumed == []
+
+
+@pytest.mark.parametrize(
+    "change, needle",
+    [
+        ({"fleet": "other"}, "fleet 'live' (here 'other')"),
+        ({"field": (0.0, 0.0, 900.0, 900.0)}, "field"),
+        ({"comm_range_m": 90.0}, "comm_range_m 60.0 (here 90.0)"),
+    ],
+)
+def test_append_refuses_another_fleet_or_field_in_one_line(tmp_path, change, needle):
+    path = tmp_path / "flight.jsonl"
+    open_rec(path).close()
+    before = path.read_bytes()
+    other = msgspec.structs.replace(read_recording(path).header, **change)
+    with pytest.raises(ValueError, match="cannot append") as err:
+        Recorder.open_with(path, other, append=True)
+    assert str(path) in str(err.value) and needle in str(err.value)
+    assert "\n" not in str(err.value)
+    assert path.read_bytes() == before
+
+
+@pytest.mark.parametrize("text", ["precious\n", '{"kind":"header","version":1,"fle'])
+def test_append_refuses_what_is_not_a_recording(tmp_path, text):
+    path = tmp_path / "notes.txt"
+    path.write_text(text)
+    header = header_for(load_config("configs/live.yaml"), None, 0.0)
+    with pytest.raises(ValueError, match="not a flight recording") as err:
+        Recorder.open_with(path, header, append=True)
+    assert "\n" not in str(err.value) and path.read_text() == text
+
+
+def test_gcs_record_append_is_checked_before_connecting(tmp_path):
+    """``swarmctl gcs record``: an existing file is refused without ``--append`` and an
+    incompatible one with it, each as one line with exit code 2 (no router needed)."""
+    from click.testing import CliRunner
+
+    from swarmctl.cli import cli
+
+    path = tmp_path / "flight.jsonl"
+    cfg = load_config("configs/live.yaml")
+    Recorder.open_with(path, header_for(cfg, None, 0.0)).close()
+    base = ["gcs", "--config", "configs/live.yaml", "--connect", "tcp/127.0.0.1:9"]
+    result = CliRunner().invoke(cli, [*base, "record", "--out", str(path)])
+    assert result.exit_code == 2 and "not overwriting" in result.output
+    result = CliRunner().invoke(
+        cli, [*base, "--set", "field.x_size_m=900", "record", "--out", str(path), "--append"]
+    )
+    assert result.exit_code == 2 and "cannot append" in result.output
+    assert len([ln for ln in result.output.splitlines() if ln.strip()]) == 1, result.output
