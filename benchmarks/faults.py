@@ -22,7 +22,7 @@ drones (the integration test's criterion, held for a few seconds), roots per cha
 agents' own view and the ground station's), vehicles outside the geofence (mock truth),
 setpoints above S_max (mock counters), the commands' outcomes and how often each agent
 ran each command id. Prints a markdown table and writes every figure to ``--json``.
-``--quick``: every fault short (about 3 minutes in all), to check the script.
+``--quick``: every fault short (about 2 minutes in all), to check the script.
 """
 
 from __future__ import annotations
@@ -408,7 +408,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--count", type=int, default=30, help="drones (default 30)")
     ap.add_argument("--seed", type=int, default=0, help="the victims and the losses")
-    ap.add_argument("--quick", action="store_true", help="every fault short (~3 min)")
+    ap.add_argument("--quick", action="store_true", help="every fault short (~2 min)")
     ap.add_argument("--json", type=Path, default=Path(tempfile.gettempdir()) / "faults.json",
                     help="where every figure goes (default: %(default)s)")  # fmt: skip
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR",
