@@ -57,7 +57,7 @@ def state(node: int = 2, **kw: object) -> list[object]:
 def beacon(channel: int = 2, **kw: object) -> list[object]:
     fields = {
         "channel": channel, "root": channel, "t": time.time(), "seq": 1, "centre": [10.0, 10.0],
-        "target": None, "epoch": 1, "lattice_t0": None,
+        "target": None, "epoch": 1, "lattice_t0": None, "founded": None, "apart": False,
     }  # fmt: skip
     return ["beacon.1", *{**fields, **kw}.values()]
 
@@ -122,6 +122,7 @@ BAD: dict[str, dict[str, list[object]]] = {
         "channel": _IDS, "root": _IDS, "t": _TIMES, "seq": _COUNTS, "centre": _VECS,
         "target": [v for v in _VECS if v is not None],
         "epoch": [-1, 2**53 + 1, 2**64 - 1, 1.5, "1"], "lattice_t0": [NAN, INF, -1e308, "0"],
+        "founded": [NAN, INF, -1e308, 1e308, "0"], "apart": [2, "yes", None],
     },
     "command": {
         "id": ["", _LONG, 5, None], "target": _IDS,

@@ -5,7 +5,8 @@ wraps any ``Transport`` (one per drone, so each radio loses its own share) and d
 reaches it as ``GossipFaults`` says *now*: a drill changes the faults mid-flight. Losses
 are on the receiving side (a publish still reaches the others' wrappers), with a seeded
 RNG per wrapper; a command query that is lost gets no reply (the sender times out), as a
-command lost on the radio would. Liveliness is left alone: Zenoh keeps it per session.
+command lost on the radio would, and so does one whose answer is lost (after the drone
+acted on it: the sender's retry with the same id must not make it act twice). Liveliness is left alone: Zenoh keeps it per session.
 """
 
 from __future__ import annotations
@@ -72,8 +73,16 @@ class FaultyTransport:
 
     def serve(self, key: str, serve: Serve) -> Handle:
         def arrive(key: str, payload: bytes, reply: Callable[[bytes], None]) -> None:
-            if not self._dropped(key, payload):
-                serve(key, payload, reply)
+            if self._dropped(key, payload):
+                return
+
+            def answer(data: bytes) -> None:  # the answer crosses the same radio back
+                if self.faults.loss > 0.0 and self._rng.random() < self.faults.loss:
+                    self.faults.counters["lost answers"] += 1
+                    return
+                reply(data)
+
+            serve(key, payload, answer)
 
         return self.inner.serve(key, arrive)
 

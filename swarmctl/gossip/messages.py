@@ -225,6 +225,7 @@ def sane(msg: Message) -> bool:
         return (
             _in(msg.centre, m) and (msg.target is None or _in(msg.target, m))
             and -t <= msg.t <= t and (msg.lattice_t0 is None or -t <= msg.lattice_t0 <= t)
+            and (msg.founded is None or -t <= msg.founded <= t)
             and 0 <= msg.seq <= MAX_COUNT and 0 <= msg.epoch <= MAX_COUNT
         )  # fmt: skip
     if isinstance(msg, Command):

@@ -87,6 +87,22 @@ def test_a_lost_command_is_not_answered_and_the_sender_times_out():
         faults.loss = 0.0  # the radio back: the same command is answered
         ack = await ground.command(cmd, 1.0)
         assert ack.ok and answered == ["c-1"]
+        # an answer lost after the drone acted: the retry of the same id is answered from
+        # the drone's cache, not acted on again
+        faults.loss = 0.5
+        lost_before = faults.counters["lost answers"]
+        acks = []
+        for i in range(8):
+            again = Command(f"c-{i + 2}", 1, Action.HOLD, time.time())
+            for _ in range(4):  # the ground station's retries, same id
+                try:
+                    acks.append(await ground.command(again, 0.15))
+                    break
+                except NoAnswer:
+                    continue
+        assert faults.counters["lost answers"] > lost_before
+        assert len(answered) == len(set(answered))  # each id acted on once at most
+        assert all(a.ok for a in acks) and len(acks) >= 4
         await ground.close()
         await drone.close()
 
