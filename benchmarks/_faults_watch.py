@@ -153,6 +153,7 @@ class Window:
     end: float = math.nan
     reformed_after_s: float | None = None  # from ``lifted`` to the re-formed stretch
     reform_deadline_s: float = 0.0
+    roots_from_lift: bool = False  # a partition: two roots until it is lifted are the fault
     extra: dict[str, object] = field(default_factory=dict)
 
 
@@ -178,8 +179,9 @@ def window_figures(w: Window, samples: list[Sample], bound_s: float) -> dict[str
     """The sampled figures of one window (see BENCHMARKS.md for what each means)."""
     mine = [s for s in samples if w.start <= s.t < w.end]
     during = [s for s in mine if s.t < w.lifted] or mine[:1]
-    agent_s, agent_most = longest_multi_root(mine, w.end, "agent_roots")
-    gcs_s, gcs_most = longest_multi_root(mine, w.end, "gcs_roots")
+    judged = [s for s in mine if s.t >= w.lifted] if w.roots_from_lift else mine
+    agent_s, agent_most = longest_multi_root(judged, w.end, "agent_roots")
+    gcs_s, gcs_most = longest_multi_root(judged, w.end, "gcs_roots")
     outside = sorted({i for s in mine for i in s.outside})
     return {
         "samples": len(mine),

@@ -13,7 +13,9 @@ takes off and forms; then, in turn (victims from ``--seed``):
   5. the ground station's recorder (a real ``swarmctl gcs record --append``) is
      SIGKILLed and restarted;
   6. a vehicle link is cut (sitl_mock ``kill``) and restored (``revive``);
-  7. a drone's battery drops to 10% (sitl_mock ``battery_failure``).
+  7. a drone's battery drops to 10% (sitl_mock ``battery_failure``);
+  8. a wall through the formation that no gossip crosses (``faulty.wall``) cuts the fleet
+     in two for a while; lifted, the halves must become one network again.
 
 During each, the ground station (``GroundStation`` on the fleet's un-faulted observer)
 relocates the main network, holds and resumes one drone and sends ``resume`` to every
@@ -62,7 +64,7 @@ from swarmctl.agent.phases import Phase  # noqa: E402
 from swarmctl.config import Config, load_config  # noqa: E402
 from swarmctl.gcs.recording import Recorder, header_for  # noqa: E402
 from swarmctl.gcs.station import GroundStation  # noqa: E402
-from swarmctl.gossip.faulty import GossipFaults  # noqa: E402
+from swarmctl.gossip.faulty import GossipFaults, middle_gap, wall  # noqa: E402
 from swarmctl.local_fleet import LocalFleet  # noqa: E402
 
 
@@ -77,10 +79,11 @@ class Timing:
     hold_s: float  # formed this long counts as re-formed
     held_s: float  # the commanded hold of one drone
     observe_s: float  # each fault's aftermath is watched at least this long
+    partition_s: float = 15.0  # the wall cutting the fleet in two
 
 
 FULL = Timing(180, 60, 6, 4, 10, 90, 5, 4, 30)
-QUICK = Timing(180, 15, 3, 2, 5, 30, 3, 2, 5)
+QUICK = Timing(180, 15, 3, 2, 5, 30, 3, 2, 5, partition_s=8)
 LOSS = 0.30
 KILL_SHARE = 0.20
 SHIFT_M = 15.0  # each fault's relocation, alternately east and west
@@ -168,6 +171,8 @@ class Campaign:
              self.restart_recorder),
             ("link", f"vehicle link cut {self.timing.link_cut_s:g} s", self.cut_link),
             ("battery", "battery drops to 10%", self.battery),
+            ("partition", f"fleet cut in two for {self.timing.partition_s:g} s",
+             self.partition),
         ]
         for n, (name, what, inject) in enumerate(faults):
             await self.window(name, what, SHIFT_M if n % 2 == 0 else -SHIFT_M, inject)
@@ -265,16 +270,16 @@ class Campaign:
         await self.fleet.kill(roots[0])
         w.lifted = self.watch.now()
         w.extra["victim"] = roots[0]
-        live = self.watch.live
-
-        def agreed() -> bool:
-            net = [a for a in live() if a.phase is Phase.MONITORING]
-            roots = {a.node_id for a in live() if a.membership.is_root}
-            return len(roots) == 1 and {a.membership.root_id for a in net} == roots
-
         w.extra["one_agreed_root_after_s"] = await self.watch.until(
-            agreed, self.config.agent.root_timeout_s + 15
+            self.agreed, self.config.agent.root_timeout_s + 15
         )
+
+    def agreed(self) -> bool:
+        """One root, followed by every monitoring drone."""
+        live = self.watch.live()
+        net = [a for a in live if a.phase is Phase.MONITORING]
+        roots = {a.node_id for a in live if a.membership.is_root}
+        return len(roots) == 1 and {a.membership.root_id for a in net} == roots
 
     async def router(self, w: Window) -> None:
         stopped = time.time()
@@ -327,6 +332,26 @@ class Campaign:
             lambda: agent.phase is Phase.RETURNING, self.config.agent.leave_announce_s + 15
         )
         w.lifted = self.watch.now()
+
+    async def partition(self, w: Window) -> None:
+        """A wall through the formation that no message crosses (``faulty.wall``): the
+        half without the root elects its own, both fly on; lifted, they must heal."""
+        agents = self.fleet.agents
+        x0 = middle_gap([a.centre[0] for a in self.watch.live() if a.centre is not None])
+        w.roots_from_lift = True  # two roots while cut are the fault, not a failure
+        self.faults.cut = wall(x0, lambda node: agents[node].centre)
+        try:
+            def halves() -> bool:
+                return sum(a.membership.is_root for a in self.watch.live()) >= 2
+
+            w.extra["second_root_after_s"] = await self.watch.until(
+                halves, self.timing.partition_s
+            )
+            await asyncio.sleep(max(0.0, w.start + self.timing.partition_s - self.watch.now()))
+        finally:
+            self.faults.cut = None
+        w.lifted = self.watch.now()
+        w.extra["one_agreed_root_after_s"] = await self.watch.until(self.agreed, 30)
 
     # --- results -------------------------------------------------------------------------
     async def finish(self) -> dict[str, object]:

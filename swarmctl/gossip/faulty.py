@@ -6,17 +6,18 @@ reaches it as ``GossipFaults`` says *now*: a drill changes the faults mid-flight
 are on the receiving side (a publish still reaches the others' wrappers), with a seeded
 RNG per wrapper; a command query that is lost gets no reply (the sender times out), as a
 command lost on the radio would, and so does one whose answer is lost (after the drone
-acted on it: the sender's retry with the same id must not make it act twice). Liveliness is left alone: Zenoh keeps it per session.
+acted on it: the sender's retry with the same id must not make it act twice). Liveliness
+is left alone: Zenoh keeps it per session. ``wall`` is a cut by where the drones fly.
 """
 
 from __future__ import annotations
 
 import random
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from swarmctl.gossip.messages import Message, decode
+from swarmctl.gossip.messages import Message, NodeState, RootBeacon, decode
 from swarmctl.gossip.security import unverified_body
 from swarmctl.gossip.transport import Deliver, Handle, Serve, TokenChange, Transport
 
@@ -31,6 +32,30 @@ class GossipFaults:
     loss: float = 0.0  # probability that one delivery (or one command query) is lost
     cut: Cut | None = None
     counters: Counter[str] = field(default_factory=Counter)
+
+
+def wall(x0: float, centre_of: Callable[[int], tuple[float, float] | None]) -> Cut:
+    """A cut along x = x0, as if the drones on either side were out of each other's radio
+    range: no state or beacon announced on one side (by the circle centre it carries: the
+    drones circle, their centres drift slowly) reaches a drone whose own centre
+    (``centre_of``) is on the other. Other messages and unknown drones pass."""
+
+    def cut(receiver: int | None, key: str, msg: Message | None) -> bool:
+        here = centre_of(receiver) if receiver is not None else None
+        if here is None or not isinstance(msg, NodeState | RootBeacon):
+            return False
+        return (msg.centre[0] >= x0) != (here[0] >= x0)
+
+    return cut
+
+
+def middle_gap(xs: Sequence[float]) -> float:
+    """Where a wall cuts a fleet in two halves: x through the widest gap between the
+    centres near the middle (so that no drone's circle straddles it)."""
+    x = sorted(xs)
+    middle = range(max(0, len(x) // 2 - 3), min(len(x) - 1, len(x) // 2 + 3))
+    i = max(middle, key=lambda k: x[k + 1] - x[k])
+    return (x[i] + x[i + 1]) / 2
 
 
 def peek(payload: bytes) -> Message | None:

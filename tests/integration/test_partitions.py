@@ -27,8 +27,7 @@ from swarmctl.agent.runtime import Phase
 from swarmctl.config import load_config
 from swarmctl.gcs.observe import connected
 from swarmctl.gcs.station import GroundStation
-from swarmctl.gossip.faulty import GossipFaults
-from swarmctl.gossip.messages import Message, NodeState, RootBeacon
+from swarmctl.gossip.faulty import GossipFaults, middle_gap, wall
 from tests.integration.test_agents import centres, nearest, positions
 from tests.live import Flight, flying
 
@@ -72,38 +71,12 @@ def views(agents) -> list[tuple]:
              a.membership.epoch) for a in agents]  # fmt: skip
 
 
-def wall_between(agents) -> float:
-    """x of a wall through the widest gap between the circle centres near the middle, so
-    that it cuts the fleet in two halves and no drone's circle straddles it."""
-    x = np.sort(centres(agents)[:, 0])
-    middle = range(len(x) // 2 - 3, len(x) // 2 + 3)
-    i = max(middle, key=lambda k: x[k + 1] - x[k])
-    return float((x[i] + x[i + 1]) / 2)
-
-
-def wall(agents, x0: float):
-    """A cut: no message from a drone whose circle is on one side of x = x0 reaches a drone
-    whose circle is on the other side (by centre: the drones circle, their centres drift)."""
-
-    def east(node: int) -> bool:
-        return agents[node].centre[0] >= x0
-
-    def cut(receiver: int | None, key: str, msg: Message | None) -> bool:
-        if receiver is None:
-            return False
-        if isinstance(msg, NodeState | RootBeacon):
-            return (msg.centre[0] >= x0) != east(receiver)
-        return False
-
-    return cut
-
-
 def test_a_fleet_cut_in_two_keeps_flying_and_heals_into_one_network(flight):
     agents = flight.fleet.agents
     flight.wait(lambda: formed(agents), 60)
     assert one_network(agents) and roots(agents) == {0}
-    x0 = wall_between(agents)
-    FAULTS.cut = wall(agents, x0)
+    x0 = middle_gap(centres(agents)[:, 0])
+    FAULTS.cut = wall(x0, lambda node: agents[node].centre)
     cut_at = time.monotonic()
     sides = lambda: {a.node_id: a.centre[0] >= x0 for a in agents}  # noqa: E731
 
