@@ -336,10 +336,10 @@ class Campaign:
     async def partition(self, w: Window) -> None:
         """A wall through the formation that no message crosses (``faulty.wall``): the
         half without the root elects its own, both fly on; lifted, they must heal."""
-        agents = self.fleet.agents
-        x0 = middle_gap([a.centre[0] for a in self.watch.live() if a.centre is not None])
+        centres = {a.node_id: a.centre for a in self.watch.live() if a.centre is not None}
+        x0 = middle_gap([c[0] for c in centres.values()])
         w.roots_from_lift = True  # two roots while cut are the fault, not a failure
-        self.faults.cut = wall(x0, lambda node: agents[node].centre)
+        self.faults.cut = wall(x0, centres)
         try:
             def halves() -> bool:
                 return sum(a.membership.is_root for a in self.watch.live()) >= 2

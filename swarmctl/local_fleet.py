@@ -158,21 +158,12 @@ class LocalFleet:
         return ZenohOptions(mode="client", connect=(self.endpoint,))
 
     async def _start_faulty_agents(self, vehicles: list[str]) -> None:
-        """One session per agent, each through its FaultyTransport (all closed if one
-        cannot start)."""
+        """One session per agent, each through its FaultyTransport (if one cannot start,
+        ``close`` closes those built)."""
         assert self.faults is not None
-        try:
-            for i, vehicle in enumerate(vehicles):
-                wrap = functools.partial(
-                    FaultyTransport, faults=self.faults, node=i, seed=self.seed
-                )
-                self.agents += await start_agents(self.config, [i], [vehicle], self.zenoh, wrap)
-        except BaseException:
-            for agent in self.agents:
-                with contextlib.suppress(Exception):
-                    await asyncio.wait_for(agent.gossip.close(), CLOSE_TIMEOUT_S)
-            self.agents = []
-            raise
+        for i, vehicle in enumerate(vehicles):
+            wrap = functools.partial(FaultyTransport, faults=self.faults, node=i, seed=self.seed)
+            self.agents += await start_agents(self.config, [i], [vehicle], self.zenoh, wrap)
 
     async def start_router(self) -> None:
         """The router on its endpoint (again, after ``stop_router``: the sessions find it
@@ -204,6 +195,11 @@ class LocalFleet:
             task.cancel()
         if self.tasks:
             await asyncio.wait(self.tasks, timeout=CLOSE_TIMEOUT_S)
+        unstarted, self.agents = self.agents[len(self.tasks):], self.agents[: len(self.tasks)]
+        for agent in unstarted:  # built, never run (start-up failed): no run_agent closes them
+            for part in (agent.link, agent.gossip):
+                with contextlib.suppress(Exception):
+                    await asyncio.wait_for(part.close(), CLOSE_TIMEOUT_S)
         if self.observer is not None:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self.observer.close(), CLOSE_TIMEOUT_S)

@@ -255,7 +255,8 @@ class Relocate:
 @dataclass(frozen=True)
 class TakeChannel:
     channel: int
-    split: bool = False  # founded by the operator's split: kept apart from other networks
+    as_root: bool = False  # found it (a split's new root), else join it as a monitor
+    split: bool = False  # the operator's split: kept apart from other networks
 
 
 @dataclass(frozen=True)
@@ -586,9 +587,11 @@ def _command(state: AgentState, c: CommandIn, rules: Rules, out: list[Do]) -> Ag
         if c.target_channel is None:
             out.append(Answer(False, "no channel given"))
             return state
-        role = Role.ROOT if c.target_channel == me else Role.MONITOR
-        split = c.action is Ask.SET_CHANNEL and role is Role.ROOT
-        out += [TakeChannel(c.target_channel, split),
+        # set_channel is a split's (founding the channel, or joining it); merge_into and a
+        # split's rollback make a monitor, even of a channel named after this drone
+        split = c.action is Ask.SET_CHANNEL
+        role = Role.ROOT if split and c.target_channel == me else Role.MONITOR
+        out += [TakeChannel(c.target_channel, role is Role.ROOT, split),
                 Log("channel", {"channel": c.target_channel, "root": role is Role.ROOT}),
                 Answer(True, f"channel {c.target_channel} as {role.value}")]  # fmt: skip
         return state

@@ -111,11 +111,14 @@ class Membership:
             self.target, self.epoch = None, self.epoch + 1
 
     # --- commands ----------------------------------------------------------------------
-    def take_channel(self, channel: int, now: float, split: bool = False) -> None:
-        """set_channel / merge_into: a new root when ``channel`` is my id (founding it now;
-        ``split``: the operator's split, kept apart), else a monitor that waits for that
-        channel's beacon. Repeating it changes nothing."""
-        as_root = channel == self.node_id
+    def take_channel(self, channel: int, now: float, as_root: bool = False,
+                     split: bool = False) -> None:  # fmt: skip
+        """Found ``channel`` as its root (the operator's set_channel to my own id: a split),
+        or join it as a monitor that waits for its beacon (set_channel, merge_into, a
+        network met, my root gone there), also when it is named after me: only the
+        operator founds channels. ``split``: the operator's split, kept apart. Repeating it
+        changes nothing."""
+        as_root = as_root and channel == self.node_id
         if channel == self.channel and as_root == self.is_root:
             return
         self.channel, self.is_root, self.target, self.joined_at = channel, as_root, None, now
@@ -123,7 +126,8 @@ class Membership:
         self.root_id = self.node_id if as_root else None
         self.root_centre = self.root_target = None
         self.root_heard_at = -math.inf
-        self.founded, self.apart = (now, split) if as_root else (None, False)
+        # a monitor of a split keeps it apart even if its new root is lost before heard
+        self.founded, self.apart = (now if as_root else None), split
 
     def joins_on_contact(
         self,

@@ -381,8 +381,8 @@ class Agent:
                     self.centre = (tel.position.east_m, tel.position.north_m)
             case core.Relocate(point=point, keep_apart=keep_apart):
                 m.relocate(point, keep_apart)
-            case core.TakeChannel(channel=channel, split=split):
-                m.take_channel(channel, self._clock(), split)
+            case core.TakeChannel(channel=channel, as_root=as_root, split=split):
+                m.take_channel(channel, self._clock(), as_root, split)
             case core.Log(what=what, fields=fields, level=level, once_per=once_per):
                 self.event(what, once_per=once_per, level=level, **fields)
             # an Answer is read by handle_command, the caller of apply

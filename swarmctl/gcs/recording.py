@@ -51,6 +51,7 @@ from swarmctl.gossip.node import GossipNode
 
 VERSION = 1
 FSYNC_EVERY_S = 1.0
+MAX_HEADER_BYTES = 4096  # a header line is ~300 bytes
 Positive = Annotated[float, msgspec.Meta(gt=0)]
 _monotonic = time.monotonic  # the fsync pacing clock (tests replace it)
 
@@ -184,6 +185,9 @@ class Recorder:
             file = path.open("a", encoding="utf-8")  # "a": never truncates what is there
         except OSError as err:
             raise ValueError(f"{path}: cannot write recording ({err.strerror})") from None
+        if file.tell() > 0 and append and _torn_header_alone(path):
+            file.truncate(0)  # the first recorder died writing its header: nothing recorded
+            file.seek(0)
         if file.tell() == 0:
             return cls(path, file, header, clock)
         if not append:
@@ -298,6 +302,15 @@ def _resume_line(row: bytes) -> float | None:
     except (msgspec.DecodeError, msgspec.ValidationError):
         return None
     return t if math.isfinite(t) else None
+
+
+def _torn_header_alone(path: Path) -> bool:
+    """The file is the start of a header line and nothing else: a recorder died writing
+    it (anything else is not ours to overwrite)."""
+    with path.open("rb") as f:
+        head = f.read(MAX_HEADER_BYTES + 1)
+    short = len(head) <= MAX_HEADER_BYTES and b"\n" not in head
+    return short and head.startswith(b'{"kind":"header"')
 
 
 def _continuable(path: Path, header: Header) -> Header:

@@ -162,9 +162,10 @@ class GroundStation:
             acks = {**acks, new: moved}
         failed = sorted(n for n, a in acks.items() if not a.ok)
         reasons = "; ".join(f"{n}: {acks[n].reason}" for n in failed)
-        # back to the old channel: every drone that was asked to move, answered or not
-        # (one that never moved is not changed by it)
-        back = await asyncio.shield(self.send_all(sent, Action.SET_CHANNEL, channel=channel))
+        # back to the old channel as monitors (merge_into: never a root, not kept apart),
+        # every drone that was asked to move, answered or not (one that never moved is not
+        # changed by it)
+        back = await asyncio.shield(self.send_all(sent, Action.MERGE_INTO, channel=channel))
         stuck = back.failed()
         if stuck:
             raise CommandFailed(

@@ -7,14 +7,15 @@ are on the receiving side (a publish still reaches the others' wrappers), with a
 RNG per wrapper; a command query that is lost gets no reply (the sender times out), as a
 command lost on the radio would, and so does one whose answer is lost (after the drone
 acted on it: the sender's retry with the same id must not make it act twice). Liveliness
-is left alone: Zenoh keeps it per session. ``wall`` is a cut by where the drones fly.
+is left alone: Zenoh keeps it per session. ``wall`` cuts a fleet in two halves by where
+the drones fly.
 """
 
 from __future__ import annotations
 
 import random
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from swarmctl.gossip.messages import Message, NodeState, RootBeacon, decode
@@ -34,17 +35,23 @@ class GossipFaults:
     counters: Counter[str] = field(default_factory=Counter)
 
 
-def wall(x0: float, centre_of: Callable[[int], tuple[float, float] | None]) -> Cut:
-    """A cut along x = x0, as if the drones on either side were out of each other's radio
-    range: no state or beacon announced on one side (by the circle centre it carries: the
-    drones circle, their centres drift slowly) reaches a drone whose own centre
-    (``centre_of``) is on the other. Other messages and unknown drones pass."""
+def wall(x0: float, centres: Mapping[int, tuple[float, float]]) -> Cut:
+    """A partition along x = x0, as if the two halves were out of each other's radio
+    range: the drones whose circle centres (``centres``, when the wall goes up) are on
+    opposite sides hear none of each other's states or beacons, wherever they fly after
+    (a half re-forming around its own root may spread past x0: a partition does not mend
+    by drifting, only by lifting the cut). Other messages and unknown drones pass."""
+    east = {node: c[0] >= x0 for node, c in centres.items()}
 
     def cut(receiver: int | None, key: str, msg: Message | None) -> bool:
-        here = centre_of(receiver) if receiver is not None else None
-        if here is None or not isinstance(msg, NodeState | RootBeacon):
+        if isinstance(msg, NodeState):
+            sender = msg.id
+        elif isinstance(msg, RootBeacon):
+            sender = msg.root
+        else:
             return False
-        return (msg.centre[0] >= x0) != (here[0] >= x0)
+        here, there = east.get(receiver) if receiver is not None else None, east.get(sender)
+        return here is not None and there is not None and here != there
 
     return cut
 

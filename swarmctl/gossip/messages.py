@@ -173,10 +173,13 @@ def _finite(msg: Message) -> bool:
     if isinstance(msg, NodeState):
         values = (msg.t, *msg.pos, *msg.centre, *msg.vel, msg.alt_m, msg.cohesion)
     elif isinstance(msg, RootBeacon):
-        since = tuple(v for v in (msg.lattice_t0, msg.founded) if v is not None)
-        if not all(v <= msg.t for v in since):
-            return False  # a lattice begun (a channel founded) after the beacon was sent
-        values = (msg.t, *msg.centre, *(msg.target or ()), *since)
+        lattice = () if msg.lattice_t0 is None else (msg.lattice_t0,)
+        if lattice and not msg.lattice_t0 <= msg.t:
+            return False  # a lattice begun after its own beacon was sent: no information
+        # (``founded`` is the founder's clock, carried on by elected roots whose clocks
+        # may lag it: only finite, it orders channels and is never compared with ``t``)
+        founded = () if msg.founded is None else (msg.founded,)
+        values = (msg.t, *msg.centre, *(msg.target or ()), *lattice, *founded)
     elif isinstance(msg, Command):
         values = (msg.t, *(msg.point or ()))
     elif isinstance(msg, Detection):

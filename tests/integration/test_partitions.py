@@ -2,8 +2,8 @@
 
 Each agent has its own session seen through a ``FaultyTransport`` (swarmctl.gossip.faulty),
 so a cut can be placed between drones by where they are: a wall across the formation that
-no message crosses (by the drones' circle centres), as if the drones on either side were
-out of each other's radio range.
+no message crosses (the two sides fixed by the drones' circle centres when it goes up), as
+if the drones on either side were out of each other's radio range.
 One fleet serves the module's tests in order (cut and heal, then a split kept apart and
 joined once relocated), on configs/live.yaml's scale (rho 57 m, R_comm 60 m).
 
@@ -76,12 +76,11 @@ def test_a_fleet_cut_in_two_keeps_flying_and_heals_into_one_network(flight):
     flight.wait(lambda: formed(agents), 60)
     assert one_network(agents) and roots(agents) == {0}
     x0 = middle_gap(centres(agents)[:, 0])
-    FAULTS.cut = wall(x0, lambda node: agents[node].centre)
+    east = {a.node_id: a.centre[0] >= x0 for a in agents}  # the halves, fixed by the cut
+    FAULTS.cut = wall(x0, {a.node_id: a.centre for a in agents})
     cut_at = time.monotonic()
-    sides = lambda: {a.node_id: a.centre[0] >= x0 for a in agents}  # noqa: E731
 
     def two_halves() -> bool:
-        east = sides()
         r = roots(agents)
         return len(r) == 2 and {east[i] for i in r} == {True, False} and all(
             a.membership.root_id in r and east[a.membership.root_id] == east[a.node_id]

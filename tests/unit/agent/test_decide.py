@@ -588,14 +588,18 @@ def test_relocate(kw, answer):
     assert any(isinstance(a, core.Relocate) for a in out) is answer[0]
 
 
-@pytest.mark.parametrize(("channel", "role"), [(ME, "root"), (7, "monitor")])
-def test_set_channel_and_merge(channel, role):
-    for action in (Action.SET_CHANNEL, Action.MERGE_INTO):
-        out = Drive().flying().command(action, target_channel=channel)
-        assert answers(out) == [(True, f"channel {channel} as {role}")]
-        # founding a channel by set_channel is the operator's split: kept apart
-        split = action is Action.SET_CHANNEL and role == "root"
-        assert core.TakeChannel(channel, split) in out
+@pytest.mark.parametrize(
+    ("action", "channel", "role"),
+    [(Action.SET_CHANNEL, ME, "root"), (Action.SET_CHANNEL, 7, "monitor"),
+     (Action.MERGE_INTO, 7, "monitor"), (Action.MERGE_INTO, ME, "monitor")],
+)  # fmt: skip
+def test_set_channel_and_merge(action, channel, role):
+    """set_channel is a split's: it founds my own channel or joins one, kept apart;
+    merge_into (and a split's rollback) always makes a monitor, even of my namesake."""
+    out = Drive().flying().command(action, target_channel=channel)
+    assert answers(out) == [(True, f"channel {channel} as {role}")]
+    split = action is Action.SET_CHANNEL
+    assert core.TakeChannel(channel, role == "root", split) in out
     assert answers(Drive().command(Action.SET_CHANNEL)) == [(False, "no channel given")]
 
 

@@ -81,12 +81,23 @@ def test_reached_clears_the_target_only_on_arrival():
 def test_take_channel_of_my_own_id_makes_me_a_root():
     m = Membership.start(3, 0, 0.0)
     m.hear_beacon(beacon(0, 0, epoch=4), 1.0)
-    m.take_channel(3, now=2.0)
+    m.take_channel(3, now=2.0, as_root=True)
     assert m.is_root and m.channel == 3 and m.root_id == 3 and m.joined_at == 2.0
     assert m.epoch >= 1 and m.root_centre is None and m.target is None
     epoch = m.epoch
-    m.take_channel(3, now=9.0)  # repeated: nothing changes
+    m.take_channel(3, now=9.0, as_root=True)  # repeated: nothing changes
     assert (m.is_root, m.channel, m.epoch, m.joined_at) == (True, 3, epoch, 2.0)
+
+
+def test_joining_a_channel_named_after_me_makes_me_its_monitor_not_its_root():
+    """Drone 0 founded channel 0, was split off to channel 7 and meets channel 0 again (or
+    is merged back): it follows channel 0's root, it does not take the channel over."""
+    m = Membership.start(0, 0, 0.0)
+    m.take_channel(7, now=5.0)  # split off as a member
+    m.take_channel(0, now=9.0)  # joined back (met, merged, rolled back)
+    assert not m.is_root and m.channel == 0 and m.root_id is None and m.epoch == 0
+    m.hear_beacon(beacon(0, 3, epoch=4), 10.0)
+    assert m.root_id == 3 and not m.is_root
 
 
 def test_take_channel_of_another_id_makes_me_a_monitor_waiting_for_its_beacon():
@@ -290,7 +301,7 @@ def test_the_lattice_begins_once_and_its_time_travels_in_the_beacon():
     assert member.lattice_t0 == 100.0
     member.hear_beacon(beacon(0, 0, epoch=2), 131.0)  # a beacon without one keeps it
     assert member.lattice_t0 == 100.0
-    member.take_channel(3, 140.0)  # split: 3 founds channel 3
+    member.take_channel(3, 140.0, as_root=True)  # split: 3 founds channel 3
     assert member.is_root and member.lattice_t0 == 100.0
     member.begin_lattice(140.0)
     assert member.beacon((0.0, 0.0), 141.0, 1).lattice_t0 == 100.0
@@ -373,17 +384,22 @@ def test_equal_age_goes_to_the_lower_channel_and_the_oldest_of_several_wins():
 
 def test_a_network_split_off_on_purpose_stays_apart_until_relocated_again():
     root = Membership.start(7, 0, now=0.0)
-    root.take_channel(7, now=300.0, split=True)  # the ground station's split
+    root.take_channel(7, now=300.0, as_root=True, split=True)  # the ground station's split
     assert root.is_root and (root.founded, root.apart) == (300.0, True)
     root.relocate((500.0, 500.0), keep_apart=True)  # the split's own relocation
     b = root.beacon((500.0, 500.0), 301.0, 1)
     assert b.apart and b.founded == 300.0
     near_old = [at(1, 0, 5.0)]
     assert root.joins_on_contact((0.0, 0.0), (500.0, 500.0), near_old, BEACONS, 60.0) is None
-    # and the older network does not take a split-off network's drones in either
+    # its members, from its beacon, stay apart too
     split_member = member_of(b)
     assert split_member.apart
     assert split_member.joins_on_contact((0, 0), (0, 0), near_old, BEACONS, 60.0) is None
+    # and a younger network does not join an older one that was split off on purpose
+    apart_old = network(3, 3, founded=150.0, apart=True)
+    young = member_of(YOUNG)
+    beacons = {5: YOUNG, 3: apart_old}.get
+    assert young.joins_on_contact((0, 0), (0, 0), [at(1, 3, 5.0)], beacons, 60.0) is None
     root.relocate((10.0, 0.0))  # the operator moves it again: the split is forgotten
     assert not root.apart
     # on its way it is not taken in; arrived, it joins the older network it meets
@@ -399,6 +415,9 @@ def test_networks_on_their_way_or_unknown_are_not_joined():
     for b in (moving, unknown, None):
         beacons = {5: YOUNG, 0: b}.get
         assert m.joins_on_contact((0.0, 0.0), (0.0, 0.0), [at(1, 0, 5.0)], beacons, 60.0) is None
+    # a member whose own root is on its way (its beacon's target) is not taken in either
+    leaving = member_of(network(5, 5, founded=200.0, target=(900.0, 0.0), centre=(0.0, 0.0)))
+    assert leaving.joins_on_contact((0, 0), (0, 0), [at(1, 0, 5.0)], BEACONS, 60.0) is None
     waiting = Membership.start(9, 5, now=0.0)  # its own root not heard yet: no decision
     assert waiting.joins_on_contact((0, 0), (0, 0), [at(1, 0, 5.0)], BEACONS, 60.0) is None
 

@@ -301,7 +301,20 @@ def test_append_refuses_another_fleet_or_field_in_one_line(tmp_path, change, nee
     assert path.read_bytes() == before
 
 
-@pytest.mark.parametrize("text", ["precious\n", '{"kind":"header","version":1,"fle'])
+def test_append_over_a_header_torn_alone_starts_the_recording_afresh(tmp_path):
+    """The first recorder died writing its header: nothing was recorded, and a restart
+    loop must not be refused for ever."""
+    path = tmp_path / "flight.jsonl"
+    path.write_text('{"kind":"header","version":1,"fle')
+    header = header_for(load_config("configs/live.yaml"), None, 0.0)
+    with Recorder.open_with(path, header, append=True) as rec:
+        rec.write(MESSAGES[0], 1001.0)
+    back = read_recording(path)
+    assert back.header == header and back.skipped == 0 and back.resumed == []
+    assert [t for t, _ in back.lines] == [1001.0]
+
+
+@pytest.mark.parametrize("text", ["precious\n", "precious", '{"kind":"header","version":1}x\n'])
 def test_append_refuses_what_is_not_a_recording(tmp_path, text):
     path = tmp_path / "notes.txt"
     path.write_text(text)

@@ -179,8 +179,9 @@ def test_split_member_refusal_rolls_back_every_drone_sent_set_channel():
         with pytest.raises(CommandFailed, match=r"rolled back: drones \[4\] did not accept"):
             await f.gs.split(0, AREA, 3)  # plan: 8, 4, 6
         for n in (8, 4, 6):
-            channels = [c.channel for c in f.got(n) if c.action is Action.SET_CHANNEL]
+            channels = [c.channel for c in f.got(n)]
             assert channels == [8, 0], n
+            assert f.got(n)[-1].action is Action.MERGE_INTO  # back as a monitor
         assert not any(c.action is Action.RELOCATE for _, c in f.received)
         assert {n for n, _ in f.received} == {8, 4, 6}
 
@@ -220,9 +221,9 @@ def test_split_relocate_refused_by_new_root_rolls_back_all():
             (4, Action.SET_CHANNEL, 8),
             (8, Action.RELOCATE, 0),  # naming the channel it leaves: kept apart
         ]
-        assert sorted(calls[3:]) == [(4, Action.SET_CHANNEL, 0), (8, Action.SET_CHANNEL, 0)]
+        assert sorted(calls[3:]) == [(4, Action.MERGE_INTO, 0), (8, Action.MERGE_INTO, 0)]
         for n in (8, 4):
-            assert f.got(n)[-1].action is Action.SET_CHANNEL and f.got(n)[-1].channel == 0
+            assert f.got(n)[-1].action is Action.MERGE_INTO and f.got(n)[-1].channel == 0
 
     run(drones, body)
 
@@ -233,7 +234,7 @@ def test_split_new_root_refusing_its_channel_stops_and_rolls_it_back_alone():
     async def body(f: Fleet) -> None:
         with pytest.raises(CommandFailed, match=r"rolled back: drones \[8\]"):
             await f.gs.split(0, AREA, 2)
-        assert f.calls() == [(8, Action.SET_CHANNEL, 8), (8, Action.SET_CHANNEL, 0)]
+        assert f.calls() == [(8, Action.SET_CHANNEL, 8), (8, Action.MERGE_INTO, 0)]
 
     run(drones, body)
 
@@ -241,7 +242,7 @@ def test_split_new_root_refusing_its_channel_stops_and_rolls_it_back_alone():
 def test_split_unanswered_rollback_is_reported_incomplete():
     drones = lattice(
         d4={"script": {Action.SET_CHANNEL: [REFUSE]}},
-        d8={"script": {Action.SET_CHANNEL: [OK, SILENT, SILENT]}},
+        d8={"script": {Action.SET_CHANNEL: [OK], Action.MERGE_INTO: [SILENT, SILENT]}},
     )
 
     async def body(f: Fleet) -> None:

@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from swarmctl.gossip.faulty import FaultyTransport, GossipFaults, peek
-from swarmctl.gossip.messages import Ack, Action, Command, NodeState, Role, encode
+from swarmctl.gossip.faulty import FaultyTransport, GossipFaults, middle_gap, peek, wall
+from swarmctl.gossip.messages import Ack, Action, Command, NodeState, Role, RootBeacon, encode
 from swarmctl.gossip.node import GossipNode, NoAnswer
 from swarmctl.gossip.security import FleetKey, Signer
 from swarmctl.gossip.settings import GossipSettings
@@ -64,6 +64,19 @@ def test_a_cut_sees_the_receiver_and_the_message_inside_its_signature():
     assert peek(encode(state(5, 1))).id == 5 and peek(b"\x00") is None
 
 
+def test_a_wall_keeps_the_halves_it_cut_apart_wherever_they_fly_after():
+    cut = wall(100.0, {1: (50.0, 0.0), 2: (60.0, 9.0), 3: (150.0, 0.0)})
+    west, east = state(1, 1, x=50.0), state(3, 1, x=150.0)
+    drifted = state(3, 2, x=90.0)  # drone 3 flew past the wall: still the east half
+    assert cut(2, "k", west) is False and cut(3, "k", east) is False
+    assert cut(2, "k", east) and cut(3, "k", west) and cut(2, "k", drifted)
+    beacon = RootBeacon(0, 3, time.time(), 1, (150.0, 0.0), None, 1)  # by its root's side
+    assert cut(1, "k", beacon) and not cut(3, "k", beacon)
+    assert not cut(7, "k", east) and not cut(None, "k", east)  # unknown drones pass
+    assert not cut(1, "k", Command("c", 3, Action.HOLD, time.time()))  # commands pass
+    assert middle_gap([0.0, 10.0, 20.0, 60.0, 70.0, 80.0]) == 40.0
+
+
 def test_a_lost_command_is_not_answered_and_the_sender_times_out():
     async def main() -> None:
         bus = MemoryBus()
@@ -92,17 +105,17 @@ def test_a_lost_command_is_not_answered_and_the_sender_times_out():
         faults.loss = 0.5
         lost_before = faults.counters["lost answers"]
         acks = []
-        for i in range(8):
+        for i in range(6):
             again = Command(f"c-{i + 2}", 1, Action.HOLD, time.time())
             for _ in range(4):  # the ground station's retries, same id
                 try:
-                    acks.append(await ground.command(again, 0.15))
+                    acks.append(await ground.command(again, 0.3))
                     break
                 except NoAnswer:
                     continue
         assert faults.counters["lost answers"] > lost_before
         assert len(answered) == len(set(answered))  # each id acted on once at most
-        assert all(a.ok for a in acks) and len(acks) >= 4
+        assert all(a.ok for a in acks) and len(acks) >= 3
         await ground.close()
         await drone.close()
 

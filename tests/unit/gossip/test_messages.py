@@ -113,5 +113,7 @@ def test_a_beacon_carries_its_channels_founding_and_apartness_and_old_ones_still
     assert decode(encode(b)) == b
     old = msgspec.msgpack.encode(["beacon.1", 0, 0, 1234.0, 3, [700.0, 700.0], None, 1, None])
     assert (decode(old).founded, decode(old).apart) == (None, False)  # before the fields
-    for bad in (math.nan, math.inf, 1235.0):  # the last: founded after it was sent
+    for bad in (math.nan, math.inf):
         assert decode(encode(msgspec.structs.replace(b, founded=bad))) is None, bad
+    # an elected root whose clock lags the founder's still beacons
+    assert decode(encode(msgspec.structs.replace(b, founded=1235.0))) is not None
