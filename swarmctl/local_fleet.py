@@ -195,7 +195,7 @@ class LocalFleet:
             task.cancel()
         if self.tasks:
             await asyncio.wait(self.tasks, timeout=CLOSE_TIMEOUT_S)
-        unstarted, self.agents = self.agents[len(self.tasks):], self.agents[: len(self.tasks)]
+        unstarted, self.agents = self.agents[len(self.tasks) :], self.agents[: len(self.tasks)]
         for agent in unstarted:  # built, never run (start-up failed): no run_agent closes them
             for part in (agent.link, agent.gossip):
                 with contextlib.suppress(Exception):

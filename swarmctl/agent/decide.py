@@ -591,6 +591,9 @@ def _command(state: AgentState, c: CommandIn, rules: Rules, out: list[Do]) -> Ag
         # split's rollback make a monitor, even of a channel named after this drone
         split = c.action is Ask.SET_CHANNEL
         role = Role.ROOT if split and c.target_channel == me else Role.MONITOR
+        if c.is_root and c.target_channel == c.channel:  # its root stays (Membership)
+            out.append(Answer(True, f"already root of channel {c.channel}"))
+            return state
         out += [TakeChannel(c.target_channel, role is Role.ROOT, split),
                 Log("channel", {"channel": c.target_channel, "root": role is Role.ROOT}),
                 Answer(True, f"channel {c.target_channel} as {role.value}")]  # fmt: skip

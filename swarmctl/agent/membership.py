@@ -117,9 +117,10 @@ class Membership:
         or join it as a monitor that waits for its beacon (set_channel, merge_into, a
         network met, my root gone there), also when it is named after me: only the
         operator founds channels. ``split``: the operator's split, kept apart. Repeating it
-        changes nothing."""
+        changes nothing, nor does joining as a monitor the channel I lead (a split's
+        rollback reaching its elected root must not leave it rootless)."""
         as_root = as_root and channel == self.node_id
-        if channel == self.channel and as_root == self.is_root:
+        if channel == self.channel and (as_root == self.is_root or self.is_root):
             return
         self.channel, self.is_root, self.target, self.joined_at = channel, as_root, None, now
         self.epoch = max(self.epoch, 0) + 1 if as_root else 0

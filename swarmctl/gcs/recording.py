@@ -51,7 +51,8 @@ from swarmctl.gossip.node import GossipNode
 
 VERSION = 1
 FSYNC_EVERY_S = 1.0
-MAX_HEADER_BYTES = 4096  # a header line is ~300 bytes
+MAX_HEADER_BYTES = 4096  # a header line is ~300 bytes and a config path
+HEADER_START = b'{"kind":"header"'
 Positive = Annotated[float, msgspec.Meta(gt=0)]
 _monotonic = time.monotonic  # the fsync pacing clock (tests replace it)
 
@@ -309,8 +310,8 @@ def _torn_header_alone(path: Path) -> bool:
     it (anything else is not ours to overwrite)."""
     with path.open("rb") as f:
         head = f.read(MAX_HEADER_BYTES + 1)
-    short = len(head) <= MAX_HEADER_BYTES and b"\n" not in head
-    return short and head.startswith(b'{"kind":"header"')
+    short = 0 < len(head) <= MAX_HEADER_BYTES and b"\n" not in head
+    return short and (head.startswith(HEADER_START) or HEADER_START.startswith(head))
 
 
 def _continuable(path: Path, header: Header) -> Header:

@@ -603,6 +603,14 @@ def test_set_channel_and_merge(action, channel, role):
     assert answers(Drive().command(Action.SET_CHANNEL)) == [(False, "no channel given")]
 
 
+@pytest.mark.parametrize("action", [Action.MERGE_INTO, Action.SET_CHANNEL])
+def test_the_root_asked_into_its_own_channel_stays_its_root(action):
+    """Channel 0's root (the Drive's channel), reached by a split's rollback: no change."""
+    out = Drive().flying().command(action, is_root=True, target_channel=0)
+    assert answers(out) == [(True, "already root of channel 0")]
+    assert not any(isinstance(a, core.TakeChannel) for a in out)
+
+
 @pytest.mark.parametrize(("target_channel", "kept"), [(None, False), (4, True)])
 def test_a_relocation_naming_a_channel_is_a_splits_and_keeps_it_apart(target_channel, kept):
     out = Drive().flying().command(Action.RELOCATE, point=(10.0, 10.0), is_root=True,

@@ -100,6 +100,26 @@ def test_joining_a_channel_named_after_me_makes_me_its_monitor_not_its_root():
     assert m.root_id == 3 and not m.is_root
 
 
+def test_asked_to_join_the_channel_i_lead_i_stay_its_root():
+    """A split's rollback (merge_into the old channel) reaching the root that channel
+    elected meanwhile must not leave the channel without one."""
+    m = Membership.start(4, 0, 0.0)
+    m.elect([], my_cohesion=10.0, now=3.0)
+    snapshot = (m.channel, m.is_root, m.root_id, m.epoch, m.founded)
+    m.take_channel(0, now=6.0)
+    assert (m.channel, m.is_root, m.root_id, m.epoch, m.founded) == snapshot == (0, True, 4,
+                                                                                 1, 3.0)
+
+
+def test_a_member_of_a_split_keeps_it_apart_even_if_its_new_root_is_never_heard():
+    m = Membership.start(2, 0, now=0.0)
+    m.take_channel(7, now=300.0, split=True)  # set_channel 7: a member of the split
+    assert not m.is_root and (m.founded, m.apart) == (None, True)
+    m.elect([], my_cohesion=10.0, now=310.0)  # root 7 lost before its beacon came
+    assert m.is_root and (m.founded, m.apart) == (310.0, True)
+    assert m.joins_on_contact((0, 0), (0, 0), [at(1, 0, 5.0)], BEACONS, 60.0) is None
+
+
 def test_take_channel_of_another_id_makes_me_a_monitor_waiting_for_its_beacon():
     m = Membership.start(0, 0, 0.0)
     m.relocate((300.0, 300.0))

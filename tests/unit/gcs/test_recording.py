@@ -301,11 +301,12 @@ def test_append_refuses_another_fleet_or_field_in_one_line(tmp_path, change, nee
     assert path.read_bytes() == before
 
 
-def test_append_over_a_header_torn_alone_starts_the_recording_afresh(tmp_path):
-    """The first recorder died writing its header: nothing was recorded, and a restart
-    loop must not be refused for ever."""
+@pytest.mark.parametrize("torn", ['{"kind":"header","version":1,"fle', '{"kind":"he', "{"])
+def test_append_over_a_header_torn_alone_starts_the_recording_afresh(tmp_path, torn):
+    """The first recorder died writing its header (anywhere in it): nothing was recorded,
+    and a restart loop must not be refused for ever."""
     path = tmp_path / "flight.jsonl"
-    path.write_text('{"kind":"header","version":1,"fle')
+    path.write_text(torn)
     header = header_for(load_config("configs/live.yaml"), None, 0.0)
     with Recorder.open_with(path, header, append=True) as rec:
         rec.write(MESSAGES[0], 1001.0)
@@ -314,7 +315,9 @@ def test_append_over_a_header_torn_alone_starts_the_recording_afresh(tmp_path):
     assert [t for t, _ in back.lines] == [1001.0]
 
 
-@pytest.mark.parametrize("text", ["precious\n", "precious", '{"kind":"header","version":1}x\n'])
+@pytest.mark.parametrize(
+    "text", ["precious\n", "precious", '{"kind":"header","version":1}x\n', '{"kind":"hex']
+)
 def test_append_refuses_what_is_not_a_recording(tmp_path, text):
     path = tmp_path / "notes.txt"
     path.write_text(text)
