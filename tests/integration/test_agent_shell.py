@@ -245,7 +245,7 @@ def test_relocate_and_channel_commands():
             epoch = member.membership.epoch
             assert await fleet.send(1, Action.SET_CHANNEL, "chan-1", channel=1) == ack
             ack = await fleet.send(1, Action.SET_CHANNEL, channel=1)  # new id, same state
-            assert ack.ok and ack.reason == "channel 1 as root"
+            assert ack.ok and ack.reason == "already root of channel 1", ack
             assert member.membership.epoch == epoch
             ack = await fleet.send(1, Action.SET_CHANNEL)
             assert not ack.ok and "no channel" in ack.reason
