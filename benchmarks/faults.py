@@ -302,12 +302,16 @@ class Campaign:
         await self.recorder.start()
         w.lifted = self.watch.now()
 
-    async def cut_link(self, w: Window) -> None:
+    def victim_on_the_mock(self, w: Window):
+        """The window's victim, its agent and the mock fleet; None if no victim was left."""
         mock, victim = self.fleet.mock, w.extra["victim"]
         assert mock is not None
-        if not isinstance(victim, int):
+        return (mock, victim, self.agent(victim)) if isinstance(victim, int) else None
+
+    async def cut_link(self, w: Window) -> None:
+        if (found := self.victim_on_the_mock(w)) is None:
             return
-        agent = self.agent(victim)
+        mock, victim, agent = found
         await asyncio.to_thread(mock.call, mock.server.faults.kill, victim)
         try:
             w.extra["link_lost_after_s"] = await self.watch.until(
@@ -322,11 +326,9 @@ class Campaign:
         )
 
     async def battery(self, w: Window) -> None:
-        mock, victim = self.fleet.mock, w.extra["victim"]
-        assert mock is not None
-        if not isinstance(victim, int):
+        if (found := self.victim_on_the_mock(w)) is None:
             return
-        agent = self.agent(victim)
+        mock, victim, agent = found
         await asyncio.to_thread(mock.call, mock.server.faults.battery_failure, victim, 10.0)
         w.extra["returning_after_s"] = await self.watch.until(
             lambda: agent.phase is Phase.RETURNING, self.config.agent.leave_announce_s + 15

@@ -53,9 +53,8 @@ from swarmctl.gossip.transport import (
     Handle,
     MemoryBus,
     MemoryTransport,
-    Serve,
-    TokenChange,
     Transport,
+    Wrapper,
 )
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
 
@@ -176,14 +175,12 @@ def state_of(node: GossipNode, xy: np.ndarray) -> NodeState:
     return sample_state(node.node_id, node.next_seq(), (float(xy[0]), float(xy[1])))
 
 
-class Counting:
+class Counting(Wrapper):
     """A transport that counts (and can time) the state messages it delivers to its node."""
 
     def __init__(self, inner: Transport, after: Callable[[], None] | None = None) -> None:
-        self.inner, self.states, self._after = inner, 0, after
-
-    def put(self, key: str, payload: bytes) -> None:
-        self.inner.put(key, payload)
+        super().__init__(inner)
+        self.states, self._after = 0, after
 
     def subscribe(self, keyexpr: str, deliver: Deliver) -> Handle:
         if "/state/" not in keyexpr:
@@ -196,21 +193,6 @@ class Counting:
                 self._after()
 
         return self.inner.subscribe(keyexpr, counted)
-
-    def serve(self, key: str, serve: Serve) -> Handle:
-        return self.inner.serve(key, serve)
-
-    async def query(self, key: str, payload: bytes, timeout_s: float) -> list[bytes]:
-        return await self.inner.query(key, payload, timeout_s)
-
-    def declare_token(self, key: str) -> Handle:
-        return self.inner.declare_token(key)
-
-    def watch_tokens(self, keyexpr: str, changed: TokenChange) -> Handle:
-        return self.inner.watch_tokens(keyexpr, changed)
-
-    async def close(self) -> None:
-        await self.inner.close()
 
 
 # --- Zenoh plumbing ---------------------------------------------------------------------

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 from swarmctl.gossip.messages import Message, NodeState, RootBeacon, decode
 from swarmctl.gossip.security import unverified_body
-from swarmctl.gossip.transport import Deliver, Handle, Serve, TokenChange, Transport
+from swarmctl.gossip.transport import Deliver, Handle, Serve, Transport, Wrapper
 
 # (receiving node or None, key, the message if it decodes): True drops the delivery
 Cut = Callable[[int | None, str, Message | None], bool]
@@ -74,13 +74,14 @@ def peek(payload: bytes) -> Message | None:
     return msg
 
 
-class FaultyTransport:
+class FaultyTransport(Wrapper):
     """``inner`` with ``faults`` applied to what this session receives."""
 
     def __init__(
         self, inner: Transport, faults: GossipFaults, node: int | None = None, seed: int = 0
     ) -> None:
-        self.inner, self.faults, self.node = inner, faults, node
+        super().__init__(inner)
+        self.faults, self.node = faults, node
         self._rng = random.Random(seed if node is None else seed * 1_000_003 + node)
 
     def _dropped(self, key: str, payload: bytes) -> bool:
@@ -92,9 +93,6 @@ class FaultyTransport:
             f.counters["cut"] += 1
             return True
         return False
-
-    def put(self, key: str, payload: bytes) -> None:
-        self.inner.put(key, payload)
 
     def subscribe(self, keyexpr: str, deliver: Deliver) -> Handle:
         def arrive(key: str, payload: bytes) -> None:
@@ -117,15 +115,3 @@ class FaultyTransport:
             serve(key, payload, answer)
 
         return self.inner.serve(key, arrive)
-
-    async def query(self, key: str, payload: bytes, timeout_s: float) -> list[bytes]:
-        return await self.inner.query(key, payload, timeout_s)
-
-    def declare_token(self, key: str) -> Handle:
-        return self.inner.declare_token(key)
-
-    def watch_tokens(self, keyexpr: str, changed: TokenChange) -> Handle:
-        return self.inner.watch_tokens(keyexpr, changed)
-
-    async def close(self) -> None:
-        await self.inner.close()

@@ -45,6 +45,35 @@ class Transport(Protocol):
     async def close(self) -> None: ...
 
 
+class Wrapper:
+    """A transport that passes everything to ``inner``: a wrapper (a drill's losses, a
+    benchmark's counting) overrides only what it changes."""
+
+    def __init__(self, inner: Transport) -> None:
+        self.inner = inner
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.inner.put(key, payload)
+
+    def subscribe(self, keyexpr: str, deliver: Deliver) -> Handle:
+        return self.inner.subscribe(keyexpr, deliver)
+
+    def serve(self, key: str, serve: Serve) -> Handle:
+        return self.inner.serve(key, serve)
+
+    async def query(self, key: str, payload: bytes, timeout_s: float) -> list[bytes]:
+        return await self.inner.query(key, payload, timeout_s)
+
+    def declare_token(self, key: str) -> Handle:
+        return self.inner.declare_token(key)
+
+    def watch_tokens(self, keyexpr: str, changed: TokenChange) -> Handle:
+        return self.inner.watch_tokens(keyexpr, changed)
+
+    async def close(self) -> None:
+        await self.inner.close()
+
+
 def intersects(a: str, b: str) -> bool:
     """Zenoh's own key-expression matching, so both transports route identically."""
     return zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(b))
