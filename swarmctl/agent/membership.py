@@ -120,7 +120,7 @@ class Membership:
         changes nothing, nor does joining as a monitor the channel I lead (a split's
         rollback reaching its elected root must not leave it rootless)."""
         as_root = as_root and channel == self.node_id
-        if channel == self.channel and (as_root == self.is_root or self.is_root):
+        if channel == self.channel and (self.is_root or not as_root):
             return
         self.channel, self.is_root, self.target, self.joined_at = channel, as_root, None, now
         self.epoch = max(self.epoch, 0) + 1 if as_root else 0
