@@ -19,7 +19,6 @@ import sys
 import time
 from pathlib import Path
 
-from swarmctl.gcs.recording import read_recording
 from swarmctl.gossip.messages import (
     Ack,
     Command,
@@ -30,6 +29,7 @@ from swarmctl.gossip.messages import (
     RootBeacon,
     to_json,
 )
+from swarmctl.recording.format import read_recording
 
 READY = "recording to"
 EDGE_S = 1.0  # margin at each edge of the window a recorder was not running

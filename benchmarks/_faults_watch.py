@@ -19,10 +19,10 @@ from scipy.spatial import cKDTree
 
 from swarmctl.agent.phases import Phase
 from swarmctl.config import Config
+from swarmctl.demo.local_fleet import LocalFleet
 from swarmctl.gcs.observe import connected
 from swarmctl.geo import geodetic_to_enu
 from swarmctl.gossip.messages import Role, in_network
-from swarmctl.local_fleet import LocalFleet
 
 SAMPLE_S = 0.5
 SPACING_TOLERANCE = 0.15  # the integration test's: median centre spacing within 15% of rho

@@ -238,7 +238,7 @@ class Proc:
 class Rig:
     def __init__(self, personality: str, folder: Path) -> None:
         from swarmctl.config import load_config
-        from swarmctl.local_fleet import free_port, mock_origin
+        from swarmctl.demo.local_fleet import free_port, mock_origin
 
         key = folder / "fleet.key"
         key.write_text(secrets.token_hex(32))
@@ -346,20 +346,21 @@ def probe(port: int, endpoint: str, config_path: str) -> dict[str, tuple[float, 
     t["import swarmctl.cli"] = time.perf_counter()
     from swarmctl.agent import launch
     from swarmctl.agent.control import warm_up
-    from swarmctl.cli_common import load
+    from swarmctl.cli.common import load
+    from swarmctl.gossip import session
     from swarmctl.vehicle import pymavlink_link  # noqa: F401 - open_link imports it on use
 
     t["import the agent (launch, runtime, gossip, vehicle, pymavlink)"] = time.perf_counter()
     overrides = ("agent.auto_takeoff=false", "fleet.size=1")
     config = load(Path(config_path), overrides, live=True)
-    launch.fleet_key(config)  # read and checked, as start_agents does
+    session.fleet_key(config)  # read and checked, as start_agents does
     launch.link_settings(config)
     t["config and fleet key"] = time.perf_counter()
     warm_up(config.flown_params(), config.field_box(), config.uav.comm_range_m)
     t["warm_up (numba kernels)"] = time.perf_counter()
 
     async def steps() -> None:
-        zopts = launch.ZenohOptions(None, "client", (endpoint,))
+        zopts = session.ZenohOptions(None, "client", (endpoint,))
         vehicle = f"udpout:127.0.0.1:{port}"
         (agent,) = await launch.start_agents(config, [0], [vehicle], zopts)
         t["start_agents: Zenoh session, gossip, link (kernels loaded)"] = time.perf_counter()

@@ -62,10 +62,10 @@ from _faults_watch import Watch, Window, roots_series, window_figures  # noqa: E
 
 from swarmctl.agent.phases import Phase  # noqa: E402
 from swarmctl.config import Config, load_config  # noqa: E402
-from swarmctl.gcs.recording import Recorder, header_for  # noqa: E402
+from swarmctl.demo.local_fleet import LocalFleet  # noqa: E402
 from swarmctl.gcs.station import GroundStation  # noqa: E402
 from swarmctl.gossip.faulty import GossipFaults, middle_gap, wall  # noqa: E402
-from swarmctl.local_fleet import LocalFleet  # noqa: E402
+from swarmctl.recording.format import Recorder, header_for  # noqa: E402
 
 
 @dataclass(frozen=True)

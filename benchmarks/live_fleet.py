@@ -117,10 +117,11 @@ async def child(size: int, processes: int | None, window: float, deadline: float
     from sitl_mock.modes import Personality
     from sitl_mock.server import FleetThread, MockServer
     from swarmctl.config import load_config
+    from swarmctl.demo.local_fleet import consecutive_udp_ports, free_port, grid_extent, mock_origin
     from swarmctl.gossip.hub import GossipHub
+    from swarmctl.gossip.node import GossipNode
     from swarmctl.gossip.security import FleetKey
     from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
-    from swarmctl.local_fleet import consecutive_udp_ports, free_port, grid_extent, mock_origin
 
     tmp = tempfile.TemporaryDirectory(prefix="live-fleet-")
     key_file = Path(tmp.name) / "fleet.key"
@@ -154,7 +155,7 @@ async def child(size: int, processes: int | None, window: float, deadline: float
         zenoh_config(mode="client", connect=[endpoint], multicast_scouting=False), batched=True
     )
     hub = GossipHub(transport, cfg.gossip, FleetKey.from_file(key_file), fleet_size=size)
-    observer = hub.node(None)
+    observer = GossipNode.on(hub, None)
     traces: list[tuple[float, int, float]] = []  # (heard at, node, late_s)
     observer.on_trace(lambda tr: traces.append((time.monotonic(), tr.node, tr.late_s)))
     await observer.start()

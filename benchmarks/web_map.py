@@ -27,9 +27,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from swarmctl.config import load_config  # noqa: E402
-from swarmctl.gcs.recording import read_recording  # noqa: E402
 from swarmctl.gcs.web.run import frame_settings  # noqa: E402
 from swarmctl.gcs.web.sources import ReplaySource  # noqa: E402
+from swarmctl.recording.format import read_recording  # noqa: E402
 from tests.browser import chromium, map_server, open_map  # noqa: E402
 
 

@@ -12,7 +12,7 @@ import contextlib
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from typing import TYPE_CHECKING, Annotated, Any, Literal, get_args
 
 import msgspec
 import yaml
@@ -22,7 +22,12 @@ from swarmctl.agent.settings import AgentSettings, FleetSettings
 from swarmctl.core.params import FieldBox, VFParams
 from swarmctl.gcs.web.settings import WebSettings
 from swarmctl.gossip.settings import GossipSettings
-from swarmctl.vehicle.types import LinkOptions
+from swarmctl.vehicle.settings import LinkOptions
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from swarmctl.core.events import EventModel, EventSet
 
 Positive = Annotated[float, Meta(gt=0)]
 NonNegative = Annotated[float, Meta(ge=0)]
@@ -298,6 +303,19 @@ class Config(_Section):
 
     def field_box(self) -> FieldBox:
         return FieldBox(0.0, 0.0, self.field.x_size_m, self.field.y_size_m)
+
+    def draw_events(self, model: EventModel, rng: np.random.Generator) -> EventSet:
+        """The events of a run over ``sim.duration_s`` in the field (SPEC 8), drawn from
+        ``rng`` (a seed's event stream, ``core.seeds``): the simulator's, and those a
+        recorded flight is scored against."""
+        from swarmctl.core.events import generate_events  # compiled kernels: not at load
+
+        ev, reg = self.events, self.events.regional
+        return generate_events(
+            rng, model, ev.count, self.sim.duration_s, self.field_box(), ev.dt_min_s,
+            ev.dt_max_s, ev.lam, ev.mobile_speed_max_m_s, (reg.alpha, reg.beta, reg.gamma),
+            (reg.b_fraction, reg.c_fraction),
+        )  # fmt: skip
 
     def with_overrides(self, overrides: dict[str, Any]) -> Config:
         """A validated copy with dotted keys replaced (``{"uav.count": 80}``)."""

@@ -31,6 +31,6 @@ def live() -> Config:
 @pytest.fixture(scope="session")
 def live_coverage(live) -> Config:
     """live.yaml flying coverage mode, on the field the demo sizes for 20 drones."""
-    from swarmctl.gcs.demo import coverage_config
+    from swarmctl.demo.plan import coverage_config
 
     return coverage_config(live, 20)

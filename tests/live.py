@@ -15,9 +15,9 @@ import numpy as np
 
 from swarmctl.agent.phases import Phase
 from swarmctl.config import Config
+from swarmctl.demo.local_fleet import LocalFleet
 from swarmctl.gossip.faulty import GossipFaults
 from swarmctl.gossip.messages import Action, Command
-from swarmctl.local_fleet import LocalFleet
 
 T = TypeVar("T")
 

@@ -14,91 +14,33 @@ import asyncio
 import contextlib
 import functools
 import gc
-import json
 import logging
 import signal
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import msgspec
 
 from swarmctl.agent.control import warm_up
 from swarmctl.agent.phases import AIRBORNE, Phase
 from swarmctl.agent.runtime import Agent
-from swarmctl.agent.settings import FleetSettings
 from swarmctl.config import Config
 from swarmctl.gossip.hub import GossipHub
-from swarmctl.gossip.security import FleetKey
+from swarmctl.gossip.node import GossipNode
+from swarmctl.gossip.session import SessionError, ZenohOptions, fleet_key, fleet_of
 from swarmctl.gossip.transport import Transport
-from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
-from swarmctl.router import RECONNECT
 from swarmctl.vehicle.link import open_link
-from swarmctl.vehicle.types import LinkSettings
+from swarmctl.vehicle.settings import LinkSettings
 
 _log = logging.getLogger(__name__)
-OPEN_TIMEOUT_S = 15.0
 HOLD_ON_EXIT_S = 3.0
 
 
-class LaunchError(Exception):
+class LaunchError(SessionError):
     """Something the operator must fix before agents can start (one line)."""
 
 
 class AgentsFailed(RuntimeError):
     """Every agent of the process ended on its own (not a user error: exit code 1)."""
-
-
-@dataclass(frozen=True)
-class ZenohOptions:
-    """How an agent's session reaches the others (see docs/zenoh.md)."""
-
-    file: str | None = None  # a configs/zenoh/*.json5
-    mode: str | None = None  # peer / client; None: the file's (peer if no file)
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] = ()
-
-    def fixed_listen(self) -> list[str]:
-        """The listen endpoints with a fixed port (one session only can bind each), from
-        ``listen`` and the file; a bad file is left to ``open`` to report."""
-        endpoints: object = list(self.listen)
-        if self.file and not self.listen:
-            with contextlib.suppress(Exception):
-                endpoints = json.loads(zenoh_config(self.file).get_json("listen/endpoints"))
-        if isinstance(endpoints, dict):  # per mode: {router: [...], peer: [...], client: ...}
-            endpoints = endpoints.get(self.mode or "peer", [])
-        if not isinstance(endpoints, list):
-            return []
-        return [str(e) for e in endpoints if not str(e).split("#")[0].endswith(":0")]
-
-    async def open(self, batched: bool = False) -> ZenohTransport:
-        """A session; ``batched`` for a process that hears thousands of samples a second
-        (see swarmctl.gossip.zenoh_transport)."""
-        try:
-            config = zenoh_config(
-                self.file, mode=self.mode, connect=self.connect, listen=self.listen,
-                multicast_scouting=False if not self.file else None,
-            )  # fmt: skip
-            if not self.file:  # a router back (or a standby up) is used within ~1 s, not 4 s
-                config.insert_json5("connect/retry", json.dumps(RECONNECT))
-            return await ZenohTransport.open(config, OPEN_TIMEOUT_S, batched)
-        except TimeoutError:
-            raise LaunchError(f"zenoh session did not open within {OPEN_TIMEOUT_S:g} s") from None
-        except Exception as err:  # zenoh.ZError: bad endpoint, no router to connect to
-            raise LaunchError(f"cannot open a zenoh session: {err}") from None
-
-
-def fleet_of(config: Config) -> FleetSettings:
-    """The config's fleet section; flying needs one."""
-    if config.fleet is None:
-        raise LaunchError("config has no fleet section (origin, key_file, size): cannot fly")
-    return config.fleet
-
-
-def fleet_key(config: Config) -> FleetKey:
-    try:
-        return FleetKey.from_file(fleet_of(config).key_file)
-    except ValueError as err:
-        raise LaunchError(str(err)) from None
 
 
 def link_settings(config: Config) -> LinkSettings:
@@ -153,7 +95,7 @@ async def start_agents(
     try:
         for node_id, link, vehicle in zip(ids, links, vehicles, strict=True):
             reopen = functools.partial(open_link, vehicle, settings)
-            agents.append(Agent(node_id, link, hub.node(node_id), config, reopen=reopen))
+            agents.append(Agent(node_id, link, GossipNode.on(hub, node_id), config, reopen=reopen))
     except BaseException:  # nothing half-done: the session closes
         with contextlib.suppress(Exception):
             await asyncio.wait_for(hub.close(), 5.0)

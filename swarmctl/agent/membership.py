@@ -25,15 +25,10 @@ import numpy as np
 
 from swarmctl.agent.control import Vec2
 from swarmctl.core.network import elect_root
-from swarmctl.gossip.messages import Flag, NodeState, Role, RootBeacon, in_network
+from swarmctl.gossip.messages import NodeState, Role, RootBeacon, eligible, in_network
 
 ELECTION_RESOLUTION = 0.1  # C rounded to this before comparing; among equals the lowest id wins
 ARRIVED_M = 1.0  # a root's centre this close to its target is no longer on its way
-
-
-def eligible(state: NodeState) -> bool:
-    """Can lead a channel: in the network, not holding, battery not low."""
-    return in_network(state) and not state.flags & (Flag.HOLDING | Flag.LOW_BATTERY)
 
 
 def beacon_rank(beacon: RootBeacon) -> tuple[int, int]:

@@ -28,14 +28,9 @@ from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import Any
 
-from swarmctl.agent.launch import (
-    AgentsFailed,
-    LaunchError,
-    ZenohOptions,
-    fleet_key,
-    link_settings,
-)
+from swarmctl.agent.launch import AgentsFailed, LaunchError, link_settings
 from swarmctl.config import Config
+from swarmctl.gossip.session import SessionError, ZenohOptions, fleet_key
 from swarmctl.vehicle.link import open_link
 
 _log = logging.getLogger(__name__)
@@ -105,7 +100,7 @@ def _run_slice(
         asyncio.run(
             launch(config, ids, vehicles, zenoh, ready=lambda: ready.send(("ready",)), freeze=True)
         )
-    except LaunchError as err:
+    except SessionError as err:
         ready.send(("error", str(err)))
         raise SystemExit(2) from None
     except AgentsFailed as err:
@@ -242,3 +237,24 @@ def _stop(parts: list[_Slice]) -> None:
             p.process.kill()
             p.process.join(5.0)
         p.ready.close()
+
+
+def fly(
+    config: Config,
+    ids: Sequence[int],
+    vehicles: Sequence[str],
+    zenoh: ZenohOptions,
+    processes: int = 1,
+    log_json: bool = False,
+) -> None:
+    """``swarmctl agent`` and ``launch``: the agents until SIGINT/SIGTERM/SIGHUP, in this
+    process or spread over ``processes`` (SessionError: the operator's to fix;
+    AgentsFailed: they all ended by themselves)."""
+    if processes > 1:
+        launch_processes(config, ids, vehicles, zenoh, processes, log_json)
+        return
+    import asyncio
+
+    from swarmctl.agent.launch import launch
+
+    asyncio.run(launch(config, ids, vehicles, zenoh, freeze=True))

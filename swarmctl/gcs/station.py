@@ -17,12 +17,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarmctl.agent.membership import eligible
 from swarmctl.config import Config
 from swarmctl.core.network import Refused, plan_split
 from swarmctl.gcs.observe import SwarmView, observe
 from swarmctl.gcs.observe import connected as connected_points
-from swarmctl.gossip.messages import Ack, Action, Command, NodeState, Role, Vec2, in_network
+from swarmctl.gossip.messages import (
+    Ack,
+    Action,
+    Command,
+    NodeState,
+    Role,
+    Vec2,
+    eligible,
+    in_network,
+)
 from swarmctl.gossip.node import GossipNode, NoAnswer
 
 
@@ -45,6 +53,14 @@ class Outcome:
 
     def failed(self) -> list[int]:
         return sorted(n for n, a in self.acks.items() if not a.ok)
+
+    def lines(self) -> list[str]:
+        """Each drone's answer, one line each, in id order."""
+        return [f"drone {n}: {'ok' if a.ok else 'REFUSED'} {a.reason}"
+                for n, a in sorted(self.acks.items())]  # fmt: skip
+
+    def failure(self) -> str:
+        return f"{self.what}: drones {self.failed()} refused or did not answer"
 
 
 def warm_up(r_comm: float) -> None:

@@ -15,7 +15,7 @@ import logging
 import time
 from collections import Counter
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from swarmctl.gossip.keys import Cell, Keys
 from swarmctl.gossip.messages import (
@@ -34,15 +34,25 @@ from swarmctl.gossip.security import FleetKey, Rejected, Signer, Verifier
 from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import Handle, Transport
 
-if TYPE_CHECKING:
-    from swarmctl.gossip.node import GossipNode
-
 _log = logging.getLogger(__name__)
 LOG_EVERY_S = 10.0
 
 
 class GossipError(Exception):
     """A gossip operation that could not be done."""
+
+
+class Member(Protocol):
+    """A node of this process, as the hub knows it (``GossipNode``): its id, whether it
+    needs every state or only its cells', and which state sequence numbers it sent."""
+
+    @property
+    def node_id(self) -> int | None: ...
+
+    @property
+    def sharded(self) -> bool: ...
+
+    def sent(self, seq: int) -> bool: ...
 
 
 class GossipHub:
@@ -62,7 +72,8 @@ class GossipHub:
         self.states: dict[int, tuple[float, NodeState]] = {}  # id -> (heard at, state)
         self._beacons: dict[int, tuple[float, RootBeacon]] = {}  # channel -> ...
         self.alive: set[int] = set()
-        self._nodes: dict[int | None, GossipNode] = {}  # the nodes of this process
+        self._nodes: dict[int | None, Member] = {}  # the nodes of this process
+        self.duplicates: set[int] = set()  # local ids another node announces too
         self._handles: list[Handle] = []
         self._all_states: Handle | None = None
         self._cells: dict[Cell, tuple[Handle, int]] = {}  # subscribed cell -> (handle, users)
@@ -75,21 +86,15 @@ class GossipHub:
         self._last_log: dict[str, float] = {}
         self.counters: Counter[str] = Counter()
 
-    def node(self, node_id: int | None) -> GossipNode:
-        """A node of this process on the shared transport (``None``: a ground station)."""
-        from swarmctl.gossip.node import GossipNode
-
-        return GossipNode.on(self, node_id)
-
     # --- lifecycle ---------------------------------------------------------------------
-    def attach(self, node: GossipNode) -> None:
+    def attach(self, node: Member) -> None:
         if self._closed:
             raise GossipError("the gossip hub is closed")
         if node.node_id in self._nodes:
             raise GossipError(f"node {node.node_id} is already on this hub")
         self._nodes[node.node_id] = node
 
-    def start(self, node: GossipNode) -> None:
+    def start(self, node: Member) -> None:
         """Subscribe to what ``node`` needs; the process's common subscriptions once."""
         t, k = self.transport, self.keys
         if not self._started:
@@ -100,7 +105,7 @@ class GossipHub:
         if not node.sharded and self._all_states is None:
             self._all_states = t.subscribe(k.all_states, self._on_state)
 
-    async def detach(self, node: GossipNode) -> None:
+    async def detach(self, node: Member) -> None:
         """``node`` left; with the last one the hub closes its transport."""
         if self._nodes.get(node.node_id) is node:
             del self._nodes[node.node_id]
@@ -213,7 +218,7 @@ class GossipHub:
             return
         mine = self._nodes.get(msg.id)
         if mine is not None and not mine.sent(msg.seq):  # a second node with a local id
-            mine.duplicate_id = True
+            self.duplicates.add(msg.id)
             self.refuse("duplicate id", key)
             return
         old = self.states.get(msg.id)

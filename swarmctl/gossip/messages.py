@@ -78,6 +78,12 @@ def in_network(state: NodeState) -> bool:
     return not (state.flags & _NOT_IN_NETWORK)
 
 
+def eligible(state: NodeState) -> bool:
+    """Can lead a channel (a root election, a split's new root): in the network, not
+    holding, battery not low."""
+    return in_network(state) and not state.flags & (Flag.HOLDING | Flag.LOW_BATTERY)
+
+
 class RootBeacon(_Message, tag="beacon.1"):
     channel: NodeId
     root: NodeId

@@ -75,7 +75,6 @@ class GossipNode:
         self._tasks: set[asyncio.Task[None]] = set()
         self._seq = 0
         self._sent: deque[int] = deque(maxlen=256)  # own recent state seqs (duplicate ids)
-        self.duplicate_id = False  # someone else announces this node's id
         hub.attach(self)
 
     # --- lifecycle ---------------------------------------------------------------------
@@ -104,6 +103,11 @@ class GossipNode:
     @property
     def sharded(self) -> bool:
         return self._sharded
+
+    @property
+    def duplicate_id(self) -> bool:
+        """Another node announces this node's id (heard by the hub)."""
+        return self.node_id in self._hub.duplicates
 
     @property
     def hub(self) -> GossipHub:

@@ -10,7 +10,6 @@ depend on who runs the tasks.
 from __future__ import annotations
 
 import csv
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -63,5 +62,13 @@ def write_csv(rows: Sequence[dict], path: Path) -> None:
         writer.writerows(rows)
 
 
-def default_workers() -> int:
-    return max(1, min(4, os.cpu_count() or 1))
+def write_figure(
+    figure: int, study: Study, summary: Sequence[Summary], out_dir: Path
+) -> list[Path]:
+    """``figN.csv`` and ``figN.png`` of a finished figure study, in ``out_dir``."""
+    from swarmctl.sim.plot import plot_study  # matplotlib: only when a figure is drawn
+
+    table, picture = out_dir / f"fig{figure}.csv", out_dir / f"fig{figure}.png"
+    write_csv(figure_rows(figure, study, summary), table)
+    plot_study(study, summary, picture)
+    return [table, picture]

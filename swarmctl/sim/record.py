@@ -1,6 +1,6 @@
 """One simulator run written as a flight recording (``swarmctl simulate --record``).
 
-The file is the format ``swarmctl gcs record`` writes (``gcs.recording``), so whatever
+The file is the format ``swarmctl gcs record`` writes (``recording.format``), so whatever
 replays or scores a real flight (``swarmctl analyze``, a map) takes a paper run as it is.
 Times are simulation seconds (the header's ``started`` is 0). Per period: every live
 drone's state, each root's beacon, then the events first seen at that sample. Lines are
@@ -24,9 +24,9 @@ import numpy as np
 
 from swarmctl.config import Config
 from swarmctl.core.events import EventModel, EventSet, event_detection_ratio
-from swarmctl.gcs.recording import Recorder, header_for, orbit_radius
 from swarmctl.gossip.messages import Detection, NodeState, Role, RootBeacon
-from swarmctl.sim.runner import Outcome, RunResult, Simulation, make_events, simulate
+from swarmctl.recording.format import Recorder, header_for, orbit_radius
+from swarmctl.sim.runner import Outcome, RunResult, Simulation, simulate
 from swarmctl.sim.swarm import Swarm
 
 MODE = "sim"  # NodeState.mode of a simulated drone: no autopilot flies it
@@ -102,7 +102,7 @@ def record_run(
     ``path`` (an existing non-empty file raises ValueError before anything runs)."""
     started = time.perf_counter()
     sim = Simulation(config, algorithm, [seed])  # first: a bad algorithm leaves no file
-    events = make_events(config, model, sim.event_rngs[0])  # its own stream: as simulate
+    events = config.draw_events(model, sim.event_rngs[0])  # its own stream: as simulate
     watch = _Watch(events, config.uav.sensing_range_m)
     swarm, dt = sim.swarm, sim.dt
     # the circles drones fly: R_circle, coverage mode's orbit; none for the baselines
@@ -162,3 +162,20 @@ def simulate_recorded(
         wall_s=first.wall_s + rest.wall_s,
     )
     return joined, recorded
+
+
+def run(
+    config: Config,
+    algorithm: str,
+    model: EventModel,
+    seeds: Sequence[int],
+    record: Path | None = None,
+    config_path: str | Path | None = None,
+) -> tuple[RunResult, Outcome]:
+    """``swarmctl simulate``: the seeds' result and the first seed's outcome (what a plot
+    draws), that seed written to ``record`` as a flight recording if given."""
+    if record is None:
+        outcome = simulate(config, algorithm, model, seeds)
+        return outcome.result, outcome
+    result, recorded = simulate_recorded(config, algorithm, model, seeds, record, config_path)
+    return result, recorded.outcome

@@ -16,26 +16,11 @@ import numpy as np
 from scipy import stats
 
 from swarmctl.config import Config
-from swarmctl.core.events import (
-    EventModel,
-    EventSet,
-    detect_events,
-    event_detection_ratio,
-    generate_events,
-)
+from swarmctl.core.events import EventModel, EventSet, detect_events, event_detection_ratio
 from swarmctl.core.network import component_labels, keys_connected
+from swarmctl.core.seeds import seed_streams
 from swarmctl.sim.algorithms import ALGORITHMS, unusable
 from swarmctl.sim.swarm import Gathering, Swarm
-
-
-def seed_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
-    """(deployment, events, motion) generators of one seed."""
-    deploy, events, motion = np.random.SeedSequence(seed).spawn(3)
-    return (
-        np.random.default_rng(deploy),
-        np.random.default_rng(events),
-        np.random.default_rng(motion),
-    )
 
 
 def deploy_positions(config: Config, rng: np.random.Generator) -> np.ndarray:
@@ -43,24 +28,6 @@ def deploy_positions(config: Config, rng: np.random.Generator) -> np.ndarray:
     mid = np.array([config.field.x_size_m, config.field.y_size_m]) / 2
     half = config.uav.deploy_square_m / 2
     return rng.uniform(mid - half, mid + half, size=(config.uav.count, 2))
-
-
-def make_events(config: Config, model: EventModel, rng: np.random.Generator) -> EventSet:
-    ev = config.events
-    reg = ev.regional
-    return generate_events(
-        rng,
-        model,
-        ev.count,
-        config.sim.duration_s,
-        config.field_box(),
-        ev.dt_min_s,
-        ev.dt_max_s,
-        ev.lam,
-        ev.mobile_speed_max_m_s,
-        (reg.alpha, reg.beta, reg.gamma),
-        (reg.b_fraction, reg.c_fraction),
-    )
 
 
 MEMORY_LIMIT_BYTES = 8 * 2**30
@@ -174,6 +141,34 @@ class RunResult:
     def edr_ci95(self) -> float:
         return ci95_halfwidth(self.edr)
 
+    @property
+    def connected(self) -> float:
+        """Share of periods in which every network was one component, over all seeds."""
+        return sum(self.connected_fraction) / len(self.connected_fraction)
+
+    def report(self) -> dict[str, object]:
+        """The JSON object of ``swarmctl simulate --json``."""
+        return {
+            "algorithm": self.algorithm,
+            "events": self.events,
+            "seeds": self.seeds,
+            "edr_mean": self.edr_mean,
+            "edr_ci95": self.edr_ci95,
+            "edr": self.edr,
+            "connected_fraction": self.connected,
+            "wall_s": self.wall_s,
+        }
+
+    def summary(self) -> str:
+        """One line: the EDR with its interval over seeds, connectivity and run time."""
+        n = len(self.seeds)
+        spread = f" +/- {self.edr_ci95:.3f} (95% CI)" if n > 1 else " (one seed: no interval)"
+        return (
+            f"{self.algorithm}, {self.events} events, {n} seed{'s' if n > 1 else ''} "
+            f"({self.seeds[0]}..{self.seeds[-1]}): EDR {self.edr_mean:.3f}{spread}; "
+            f"networks connected in {100 * self.connected:.1f}% of periods; {self.wall_s:.2f} s"
+        )
+
 
 def ci95_halfwidth(values: Sequence[float]) -> float:
     """Half-width of the 95% t-interval of the mean (0 for a single value)."""
@@ -199,7 +194,7 @@ def simulate(config: Config, algorithm: str, model: EventModel, seeds: Sequence[
     started = time.perf_counter()
     sim = Simulation(config, algorithm, seeds)
     sim.run()
-    events = [make_events(config, model, rng) for rng in sim.event_rngs]
+    events = [config.draw_events(model, rng) for rng in sim.event_rngs]
     times = sim.times
     r_s = config.uav.sensing_range_m
     detected = [detect_events(times, sim.tracks[:, w], ev, r_s) for w, ev in enumerate(events)]

@@ -115,6 +115,14 @@ class Study:
         """Every varied key, in order of first appearance (the CSVs' parameter columns)."""
         return tuple(dict.fromkeys(k for s in self.sweeps for k in s.keys))
 
+    def size(self) -> str:
+        """How many runs it is made of: points x algorithms x event models x seeds."""
+        points = sum(len(s.points) for s in self.sweeps)
+        return (
+            f"{points} points x {len(self.algorithms)} algorithms x {len(self.events)} event "
+            f"models x {len(self.seeds)} seeds"
+        )
+
     def run_keys(self) -> list[RunKey]:
         """Every run of the study, in its canonical order (the order of runs.csv)."""
         return [

@@ -194,6 +194,60 @@ def run_study(
     return summary
 
 
+def default_workers() -> int:
+    """Local worker processes when none are asked for: the cores, at most 4."""
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+def run_studies(
+    studies: Sequence[Study],
+    out_dirs: Sequence[Path],
+    cluster: str | None = None,
+    workers: int | None = None,
+    resume: bool = False,
+    fresh: bool = False,
+    on_runs: Callable[[int], None] | None = None,
+) -> list[tuple[Study, list[Summary]]]:
+    """Run each study into its folder (``run_study``) on one runner, opened first so that
+    nothing is made before it is there. Whatever stops them (a task that failed in a
+    worker, a worker lost, the disk, Ctrl-C) is one StudyError saying what was kept."""
+    total = sum(len(s.run_keys()) for s in studies)
+    done = 0
+
+    def count(n: int) -> None:
+        nonlocal done
+        done += n
+        if on_runs is not None:
+            on_runs(n)
+
+    def kept() -> str:
+        where = ", ".join(str(d / RUNS) for d in out_dirs)
+        again = "" if fresh else "; --resume runs the rest"
+        return f"{done} of {total} runs kept in {where}{again}"
+
+    try:
+        with open_runner(cluster, workers or default_workers()) as run:
+            for out_dir in out_dirs:
+                try:
+                    out_dir.mkdir(parents=True, exist_ok=True)
+                except OSError as err:
+                    why = f"--out {out_dir}: cannot create it ({err.strerror})"
+                    raise StudyError(why) from None
+            return [
+                (study, run_study(study, out_dir, run, resume, fresh, count))
+                for study, out_dir in zip(studies, out_dirs, strict=True)
+            ]
+    except StudyError:
+        raise
+    except OSError as err:
+        raise StudyError(f"cannot write the study's files ({err})") from None
+    except KeyboardInterrupt:
+        raise StudyError(f"interrupted: {kept()}") from None
+    except Exception as err:  # a task that failed in a worker, a worker lost
+        why = f"{type(err).__name__}: {err}".splitlines()[0]
+        raise StudyError(f"the study stopped, a task failed ({why}); {kept()}") from None
+
+
 def run_columns(study: Study) -> list[str]:
     return ["sweep", "point", *study.keys, "algorithm", "events", "seed", *METRICS]
 

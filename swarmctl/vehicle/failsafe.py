@@ -12,7 +12,8 @@ import enum
 from dataclasses import dataclass
 from typing import Protocol
 
-from swarmctl.vehicle.types import Autopilot, FailsafeCheck, LinkOptions, VehicleError
+from swarmctl.vehicle.settings import LinkOptions
+from swarmctl.vehicle.types import Autopilot, FailsafeCheck, VehicleError
 
 PX4_HOLD_ON_OFFBOARD_LOSS = 5  # COM_OBL_RC_ACT: 5 = Hold (0, the default, is Position mode)
 

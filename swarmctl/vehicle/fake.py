@@ -25,6 +25,7 @@ from urllib.parse import parse_qs
 from swarmctl.geo import Enu
 from swarmctl.vehicle.failsafe import failsafe_params
 from swarmctl.vehicle.link import Broadcast, Clock, SetpointGuard
+from swarmctl.vehicle.settings import LinkSettings
 from swarmctl.vehicle.types import (
     Autopilot,
     CommandDenied,
@@ -32,7 +33,6 @@ from swarmctl.vehicle.types import (
     FailsafeCheck,
     FlightMode,
     LandedState,
-    LinkSettings,
     NoHeartbeat,
     Telemetry,
 )

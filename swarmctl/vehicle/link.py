@@ -24,7 +24,8 @@ from collections.abc import AsyncIterator, Callable
 from typing import Protocol
 
 from swarmctl.geo import Enu
-from swarmctl.vehicle.types import Autopilot, FailsafeCheck, LinkSettings, Setpoint, Telemetry
+from swarmctl.vehicle.settings import LinkSettings
+from swarmctl.vehicle.types import Autopilot, FailsafeCheck, Setpoint, Telemetry
 
 Clock = Callable[[], float]
 MODE_RETRY_S = 1.5  # a mode change accepted but not shown this long is asked for again (PX4)

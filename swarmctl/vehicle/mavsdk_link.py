@@ -44,6 +44,7 @@ from swarmctl.vehicle.failsafe import ParamType, check_failsafe, failsafe_params
 from swarmctl.vehicle.link import MODE_RETRY_S, Clock, SetpointGuard
 from swarmctl.vehicle.mavsdk_stream import ZERO, SetpointStream
 from swarmctl.vehicle.mavsdk_telemetry import TelemetryFollower, VehicleState
+from swarmctl.vehicle.settings import LinkSettings
 from swarmctl.vehicle.types import (
     Autopilot,
     CommandDenied,
@@ -52,7 +53,6 @@ from swarmctl.vehicle.types import (
     FlightMode,
     LandedState,
     LinkLost,
-    LinkSettings,
     NoHeartbeat,
     NotReady,
     Telemetry,

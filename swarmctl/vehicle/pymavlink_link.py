@@ -37,6 +37,7 @@ from swarmctl.vehicle.mavlink_commands import CommandSender, Waiters
 from swarmctl.vehicle.mavlink_params import ParamClient
 from swarmctl.vehicle.mavlink_telemetry import KEPT as _KEPT
 from swarmctl.vehicle.mavlink_telemetry import telemetry_from
+from swarmctl.vehicle.settings import LinkSettings
 from swarmctl.vehicle.types import (
     Autopilot,
     CommandDenied,
@@ -44,7 +45,6 @@ from swarmctl.vehicle.types import (
     FailsafeCheck,
     FlightMode,
     LinkLost,
-    LinkSettings,
     NoHeartbeat,
     NotReady,
     Telemetry,

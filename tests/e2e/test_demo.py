@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from swarmctl.config import load_config
-from swarmctl.gcs.demo import coverage_config
+from swarmctl.demo.plan import coverage_config
 from swarmctl.gcs.web.browser import find_chromium
 
 pytestmark = pytest.mark.timeout(600)

@@ -19,8 +19,8 @@ from PIL import Image
 
 from swarmctl.agent.phases import Phase
 from swarmctl.config import load_config
-from swarmctl.gcs.recording import Recorder
 from swarmctl.gossip.messages import Detection, NodeState, Role
+from swarmctl.recording.format import Recorder
 from tests.browser import REPO, chromium, click_world, drone_table, map_server, open_map, until
 from tests.live import Flight, flying
 
@@ -152,7 +152,7 @@ def test_a_simulator_run_replays_in_the_same_page(browser, tmp_path):
         capture_output=True, text=True, timeout=240, env=env, cwd=REPO,
     )  # fmt: skip
     assert sim.returncode == 0, sim.stderr[-3000:]
-    from swarmctl.gcs.recording import read_recording
+    from swarmctl.recording.format import read_recording
 
     expected = {m.id: m.pos for t, m in read_recording(path).lines
                 if isinstance(m, NodeState) and t == 40.0}  # fmt: skip

@@ -15,7 +15,7 @@ from sitl_mock.fleet import FleetConfig
 from sitl_mock.modes import Personality
 from sitl_mock.server import FleetThread, MockServer
 from swarmctl.geo import GeoOrigin
-from swarmctl.vehicle.types import LinkSettings
+from swarmctl.vehicle.settings import LinkSettings
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)  # vehicle 0's home is the fleet origin
 

@@ -14,7 +14,7 @@ import sys
 
 from swarmctl.geo import GeoOrigin
 from swarmctl.vehicle.link import open_link
-from swarmctl.vehicle.types import LinkSettings
+from swarmctl.vehicle.settings import LinkSettings
 
 
 async def main(url: str) -> None:

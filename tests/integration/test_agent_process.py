@@ -21,8 +21,8 @@ from sitl_mock.fleet import FleetConfig
 from sitl_mock.modes import Personality
 from sitl_mock.server import FleetThread, MockServer
 from swarmctl.config import load_config
-from swarmctl.local_fleet import consecutive_udp_ports, free_port, mock_origin
-from swarmctl.router import router_config
+from swarmctl.demo.local_fleet import consecutive_udp_ports, free_port, mock_origin
+from swarmctl.gossip.router import router_config
 
 pytestmark = pytest.mark.timeout(120)
 REPO = Path(__file__).resolve().parents[2]

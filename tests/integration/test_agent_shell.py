@@ -419,7 +419,7 @@ def test_coverage_mode_opens_the_net_from_the_roots_time_and_keeps_a_reached_tar
     monitoring and its beacon carries that time; the member takes its site a lattice step
     out once the net is open, and a relocated root stays on its target (the block is
     anchored there) instead of clearing it and returning to the field's middle."""
-    from swarmctl.gcs.demo import coverage_config
+    from swarmctl.demo.plan import coverage_config
 
     config = coverage_config(BASE, 2).with_overrides(
         {"coverage.spread_hold_s": 0.5, "coverage.spread_rate_m_s": 20.0}  # open in ~2 s

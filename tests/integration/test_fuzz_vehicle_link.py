@@ -31,7 +31,7 @@ from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport
 from swarmctl.vehicle import pymavlink_link
 from swarmctl.vehicle.link import open_link
-from swarmctl.vehicle.types import LinkSettings
+from swarmctl.vehicle.settings import LinkSettings
 from tests.fuzz_support import KEY, increase, record, report
 from tests.integration.conftest import ORIGIN, fleet
 

@@ -45,7 +45,7 @@ def test_agents_of_one_process_verify_each_state_once_and_all_hear_it(fabric):
         async with transports(fabric, 2) as (shared_t, other_t):
             hub = GossipHub(shared_t, SETTINGS, KEY)
             verifier = counted(hub)
-            local = [hub.node(i) for i in range(5)]
+            local = [GossipNode.on(hub, i) for i in range(5)]
             remote = GossipNode(other_t, SETTINGS, KEY, node_id=9)
             for node in [*local, remote]:
                 await node.start()
@@ -72,7 +72,7 @@ def test_each_agent_answers_its_own_commands_and_leaves_alone(fabric):
     async def main():
         async with transports(fabric, 2) as (shared_t, gcs_t):
             hub = GossipHub(shared_t, SETTINGS, KEY)
-            local = [hub.node(i) for i in range(3)]
+            local = [GossipNode.on(hub, i) for i in range(3)]
             for node in local:
                 node.serve_commands(lambda c, me=node.node_id: _ack(c, me))
                 await node.start()
@@ -112,7 +112,7 @@ def test_a_namesake_of_one_local_agent_is_flagged_on_that_agent_only(fabric):
     async def main():
         async with transports(fabric, 2) as (shared_t, other_t):
             hub = GossipHub(shared_t, SETTINGS, KEY)
-            a, b = hub.node(0), hub.node(1)
+            a, b = GossipNode.on(hub, 0), GossipNode.on(hub, 1)
             impostor = GossipNode(other_t, SETTINGS, KEY, node_id=1)
             for node in (a, b, impostor):
                 await node.start()
@@ -137,7 +137,7 @@ def test_sharded_agents_share_cells_but_each_hears_only_its_block(fabric):
         settings = GossipSettings(fleet="test", sharding="on", cell_m=200.0)
         async with transports(fabric, 2) as (shared_t, other_t):
             hub = GossipHub(shared_t, settings, KEY, fleet_size=10)
-            west, east = hub.node(0), hub.node(1)
+            west, east = GossipNode.on(hub, 0), GossipNode.on(hub, 1)
             far = GossipNode(other_t, settings, KEY, node_id=2)
             await west.start((100.0, 100.0))
             await east.start((900.0, 100.0))  # four cells east: no common cell

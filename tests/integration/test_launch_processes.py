@@ -22,10 +22,11 @@ from sitl_mock.fleet import FleetConfig
 from sitl_mock.modes import Personality
 from sitl_mock.server import FleetThread, MockServer
 from swarmctl.config import load_config
+from swarmctl.demo.local_fleet import consecutive_udp_ports, mock_origin
 from swarmctl.gossip.hub import GossipHub
+from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
-from swarmctl.local_fleet import consecutive_udp_ports, mock_origin
 from tests.integration.test_agent_process import REPO, live_config, router  # noqa: F401
 from tests.live import LoopThread
 
@@ -101,7 +102,7 @@ def test_two_processes_fly_one_network_and_a_dead_one_is_reported(
         session = zenoh_config(mode="client", connect=[router], multicast_scouting=False)
         transport = loop.run(ZenohTransport.open(session))
         hub = GossipHub(transport, config.gossip, FleetKey.from_file(config.fleet.key_file))
-        observer = hub.node(None)
+        observer = GossipNode.on(hub, None)
         loop.run(observer.start())
         ups = log.wait_for(UP, 2, 120)
         pids = {(int(m[1]), int(m[2])): int(m[3]) for m in ups}

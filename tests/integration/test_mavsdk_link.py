@@ -27,13 +27,13 @@ from sitl_mock.modes import Behaviour, Personality
 from sitl_mock.server import FleetThread
 from swarmctl.vehicle.link import open_link
 from swarmctl.vehicle.mavsdk_link import MavsdkLink
+from swarmctl.vehicle.settings import LinkSettings
 from swarmctl.vehicle.types import (
     CommandDenied,
     CommandTimeout,
     FlightMode,
     LandedState,
     LinkLost,
-    LinkSettings,
     NoHeartbeat,
     NotReady,
     VehicleError,

@@ -12,7 +12,8 @@ import pytest
 
 from sitl_mock.modes import Personality
 from swarmctl.vehicle.link import open_link
-from swarmctl.vehicle.types import CommandDenied, FlightMode, LinkSettings, NotReady
+from swarmctl.vehicle.settings import LinkSettings
+from swarmctl.vehicle.types import CommandDenied, FlightMode, NotReady
 
 from .conftest import ORIGIN
 

@@ -33,16 +33,17 @@ import pytest
 from sitl_mock.fleet import FleetConfig
 from sitl_mock.modes import Personality
 from sitl_mock.server import FleetThread, MockServer
-from swarmctl.agent.launch import ZenohOptions, run_agent, start_agents
+from swarmctl.agent.launch import run_agent, start_agents
 from swarmctl.agent.phases import Phase
 from swarmctl.agent.runtime import Agent
 from swarmctl.config import Config, load_config
+from swarmctl.demo.local_fleet import free_port, mock_origin
 from swarmctl.gcs.station import GroundStation
 from swarmctl.gossip.messages import Action
 from swarmctl.gossip.node import GossipNode
+from swarmctl.gossip.router import RECONNECT, RouterError, router_config
 from swarmctl.gossip.security import FleetKey
-from swarmctl.local_fleet import free_port, mock_origin
-from swarmctl.router import RECONNECT, RouterError, router_config
+from swarmctl.gossip.session import ZenohOptions
 
 REPO = Path(__file__).resolve().parents[2]
 LIVE = REPO / "configs" / "live.yaml"

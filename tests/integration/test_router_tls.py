@@ -29,8 +29,8 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from swarmctl.gossip.keys import Keys
+from swarmctl.gossip.router import DEFAULT_LISTEN, router_config
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
-from swarmctl.router import DEFAULT_LISTEN, router_config
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "configs" / "zenoh"

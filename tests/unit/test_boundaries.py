@@ -3,10 +3,12 @@ never imports the mock it is tested against, the core imports no I/O."""
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -61,3 +63,95 @@ def test_the_agent_command_loads_nothing_it_does_not_fly_with():
              "mavsdk", "dask", "aiohttp", "tqdm")  # fmt: skip
     agent = "swarmctl.cli, swarmctl.agent.launch, swarmctl.vehicle.pymavlink_link"
     assert not pulled(loaded_by(agent), heavy)
+
+
+# --- the floors (docs/architecture.md): every import runs down them ----------------------
+# Rooms on one floor do not import each other; each package's own settings module is
+# config's (config.py reads it), so it stands on config's floor and imports only below.
+FLOORS = (
+    ("swarmctl.geo", "swarmctl.logs"),
+    ("swarmctl.core",),
+    ("swarmctl.config",),
+    ("swarmctl.vehicle", "swarmctl.gossip"),
+    ("swarmctl.recording",),
+    ("swarmctl.sim", "swarmctl.agent", "swarmctl.gcs"),
+    ("swarmctl.demo",),
+    ("swarmctl.cli",),
+)
+PACKAGE = Path(__file__).resolve().parents[2] / "swarmctl"
+
+
+def modules() -> dict[str, Path]:
+    """Every module of the package by dotted name (a package by its __init__)."""
+    found = {}
+    for path in PACKAGE.rglob("*.py"):
+        parts = list(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts.pop()
+        found[".".join(parts)] = path
+    return found
+
+
+def imports_of(name: str, path: Path, known: dict[str, Path]) -> set[str]:
+    """Every swarmctl module ``name`` imports: at the top, inside functions (lazy) and
+    under TYPE_CHECKING alike."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parent = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*parent, *([node.module] if node.module else [])])
+            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base
+                       for a in node.names]  # fmt: skip
+        else:
+            continue
+        lost = [t for t in targets if t.startswith("swarmctl") and t not in known]
+        assert not lost, f"{name} imports {lost}, which do not exist"
+        out |= {t for t in targets if t in known and t != name}
+    return out
+
+
+def floor_of(module: str) -> tuple[int, str]:
+    """(floor, room) of a module; a package's settings module is config's."""
+    if module.endswith(".settings"):
+        module = "swarmctl.config"
+    for level, rooms in enumerate(FLOORS):
+        for room in rooms:
+            if module == room or module.startswith(room + "."):
+                return level, room
+    raise AssertionError(f"{module} is in no room of FLOORS: give it one")
+
+
+def test_every_import_runs_down_the_floors():
+    known = modules()
+    wrong = []
+    for name, path in sorted(known.items()):
+        if name == "swarmctl":
+            continue
+        level, room = floor_of(name)
+        for target in sorted(imports_of(name, path, known)):
+            there, other = floor_of(target)
+            if other != room and there >= level:
+                wrong.append(f"{name} -> {target}")
+    assert not wrong, "imports up or across the floors:\n" + "\n".join(wrong)
+
+
+def test_no_import_circle_not_even_a_lazy_or_type_only_one():
+    known = modules()
+    graph = {name: imports_of(name, path, known) for name, path in known.items()}
+    circles = []
+    for start in sorted(graph):  # a path from a module back to itself
+        stack, seen = [(start, (start,))], set()
+        while stack:
+            node, trail = stack.pop()
+            for nxt in sorted(graph[node]):
+                if nxt == start:
+                    circles.append(" -> ".join((*trail, start)))
+                elif nxt not in seen:
+                    seen.add(nxt)
+                    stack.append((nxt, (*trail, nxt)))
+    assert not circles, "import circles:\n" + "\n".join(sorted(set(circles)))

@@ -8,11 +8,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swarmctl.config import Config
-from swarmctl.gcs.recording import Recording, orbit_radius
 from swarmctl.gcs.station import GroundStation
 from swarmctl.gcs.web.frames import FrameSettings
 from swarmctl.gcs.web.server import ListenError, MapServer, is_loopback
 from swarmctl.gcs.web.sources import LiveSource, ReplaySource
+from swarmctl.recording.format import Recording, orbit_radius
 
 DEFAULT_LISTEN = "127.0.0.1:8080"
 

@@ -10,7 +10,6 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from swarmctl.gcs.recording import Recording
 from swarmctl.gcs.station import GroundStation
 from swarmctl.gcs.web.frames import (
     DETECTIONS_SHOWN,
@@ -20,6 +19,7 @@ from swarmctl.gcs.web.frames import (
     log_line,
 )
 from swarmctl.gossip.messages import Ack, Command, Detection, NodeState, RootBeacon
+from swarmctl.recording.format import Recording
 
 MIN_SPEED, MAX_SPEED = 0.1, 100.0
 LOST_KEPT_S = 3600.0  # a lost drone stays on the live map (where last heard) this long

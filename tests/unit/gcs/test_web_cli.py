@@ -9,8 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from swarmctl.cli import cli
-from swarmctl.gcs.recording import Recorder
 from swarmctl.gossip.messages import NodeState, Role
+from swarmctl.recording.format import Recorder
 
 from ...conftest import LIVE_YAML, REPO
 

@@ -10,7 +10,6 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from swarmctl.gcs.recording import Recorder, read_recording
 from swarmctl.gcs.web.frames import FrameSettings, build_frame, links
 from swarmctl.gcs.web.sources import Playback, ReplaySource
 from swarmctl.gossip.messages import (
@@ -23,6 +22,7 @@ from swarmctl.gossip.messages import (
     Role,
     RootBeacon,
 )
+from swarmctl.recording.format import Recorder, read_recording
 
 
 def components(n: int, pairs) -> int:

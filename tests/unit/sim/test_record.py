@@ -12,8 +12,8 @@ from click.testing import CliRunner
 from swarmctl.cli import cli
 from swarmctl.config import load_config
 from swarmctl.core.events import EventModel
-from swarmctl.gcs.recording import Recorder, header_for, read_recording
 from swarmctl.gossip.messages import Detection, NodeState, Role, RootBeacon
+from swarmctl.recording.format import Recorder, header_for, read_recording
 from swarmctl.sim.record import _write_period, record_run
 from swarmctl.sim.runner import Simulation, simulate
 

@@ -9,12 +9,8 @@ import pytest
 
 from swarmctl.geo import Enu, GeoOrigin
 from swarmctl.vehicle.link import SCHEMES, Broadcast, SetpointGuard, open_link
-from swarmctl.vehicle.types import (
-    CommandDenied,
-    FlightMode,
-    LinkSettings,
-    NoHeartbeat,
-)
+from swarmctl.vehicle.settings import LinkSettings
+from swarmctl.vehicle.types import CommandDenied, FlightMode, NoHeartbeat
 
 SETTINGS = LinkSettings(origin=GeoOrigin(47.4, 8.5, 488.0), max_speed_m_s=15.0, max_climb_m_s=3.0)
 

@@ -40,14 +40,16 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Annotated, Literal, get_args
+from typing import IO, TYPE_CHECKING, Annotated, Literal, get_args
 
 import msgspec
 
 from swarmctl.config import Config
 from swarmctl.gossip import messages
 from swarmctl.gossip.messages import Message
-from swarmctl.gossip.node import GossipNode
+
+if TYPE_CHECKING:
+    from swarmctl.gossip.node import GossipNode
 
 VERSION = 1
 FSYNC_EVERY_S = 1.0
@@ -243,6 +245,25 @@ class Recorder:
         if force or now - self._last_sync >= FSYNC_EVERY_S:
             os.fsync(self._file.fileno())
             self._last_sync = now
+
+
+def check_new(path: Path) -> None:
+    """ValueError (one line) unless ``path`` can become a new recording (a .jsonl name, its
+    folder writable, no recording in it yet): checked before a long run, not after."""
+    if path.suffix.lower() != ".jsonl":
+        raise ValueError(f"{path}: expected a .jsonl file name")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"{path}: cannot create its folder ({err.strerror})") from None
+    try:
+        used = path.stat().st_size > 0
+    except FileNotFoundError:
+        return
+    except OSError as err:
+        raise ValueError(f"{path}: cannot check it ({err.strerror})") from None
+    if used:
+        raise ValueError(f"{path}: already exists and is not empty; not overwriting")
 
 
 @dataclass

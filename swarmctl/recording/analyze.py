@@ -28,9 +28,9 @@ from matplotlib.patches import Rectangle
 from swarmctl.config import Config
 from swarmctl.core.events import EventModel, EventSet, detect_events, event_detection_ratio
 from swarmctl.core.network import component_labels, neighbour_csr
-from swarmctl.gcs.recording import Header, Recording
+from swarmctl.core.seeds import seed_streams
 from swarmctl.gossip.messages import Flag, NodeState, Role
-from swarmctl.sim.runner import make_events, seed_streams
+from swarmctl.recording.format import Header, Recording
 
 STALE_S = 3.0  # a drone unheard this long is absent (the gossip neighbour timeout, SPEC 6)
 
@@ -202,8 +202,19 @@ def events_for(
         overrides |= {"field.x_size_m": x1 - x0, "field.y_size_m": y1 - y0}
     cfg = config.with_overrides(overrides)
     _, rng, _ = seed_streams(seed)
-    ev = make_events(cfg, EventModel(model), rng)
+    ev = cfg.draw_events(EventModel(model), rng)
     return ev._replace(start=ev.start + start, origin=ev.origin + np.array([x0, y0]))
+
+
+def flight_events(
+    recording: Recording, config: Config, model: EventModel, seed: int
+) -> tuple[EventSet, float]:
+    """The simulator's events of ``seed`` drawn over the recorded flight's window in its
+    own field (``swarmctl analyze --events-model``, the demo's score), and their t0."""
+    t0 = recording.header.started
+    start, duration = flight_window(recording, t0)
+    events = events_for(config, model, seed, start, max(duration, 1.0), recording.header.field)
+    return events, t0
 
 
 def inside_field(tracks: FlightTracks, field: tuple[float, float, float, float]) -> float:
@@ -264,6 +275,41 @@ class FlightAnalysis:
                 for e in range(ev.start.size)
             ],
         }
+
+
+    def report(self, plot: Path | None = None) -> dict[str, object]:
+        """The JSON object of ``swarmctl analyze --json`` (NaN as null)."""
+
+        def num(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
+        return {
+            "edr": num(self.edr),
+            "delivered_edr": num(self.delivered_edr),
+            "drones": len(self.drones),
+            "duration_s": self.duration,
+            "counts": self.counts,
+            "in_field": num(self.in_field),
+            "plot": str(plot) if plot else None,
+        }
+
+    def summary(self) -> str:
+        c = self.counts
+        return (
+            f"EDR {self.edr:.4f}, delivered EDR {self.delivered_edr:.4f} "
+            f"({c['detected']} of {c['counted']} events seen; {len(self.drones)} drones, "
+            f"{self.duration:.0f} s, {self.in_field:.0%} of their samples in the field)"
+        )
+
+    def field_note(self) -> str | None:
+        """A warning when the drones flew mostly outside the field they are scored in."""
+        if self.in_field >= 0.5:
+            return None
+        x0, y0, x1, y1 = self.header.field
+        return (
+            f"note: the drones flew mostly outside the recorded field ({x0:g},{y0:g})-"
+            f"({x1:g},{y1:g}) m, where the events are: check fleet.origin and the homes"
+        )
 
 
 def analyze(

@@ -9,33 +9,21 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import math
-import signal
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
 import click
 
-from swarmctl.cli_common import UserError, load
+from swarmctl.cli.common import UserError, load, point, until_stopped
 from swarmctl.config import Config
 from swarmctl.gossip.messages import Action
 
 if TYPE_CHECKING:
-    from swarmctl.gcs.recording import Recorder
+    from swarmctl.recording.format import Recorder
 
 T = TypeVar("T")
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
-
-
-def _point(text: str, option: str) -> tuple[float, float]:
-    try:
-        a, b = (float(v) for v in text.split(","))
-    except ValueError:
-        raise UserError(f"{option} {text!r}: expected two numbers A,B") from None
-    if not (math.isfinite(a) and math.isfinite(b)):
-        raise UserError(f"{option} {text!r}: must be finite")
-    return a, b
 
 
 class Context:
@@ -68,40 +56,22 @@ class Context:
         before_start: Callable[..., None] | None = None,
         key_optional: bool = False,
     ) -> T:
-        """Open a ground station, let it hear the swarm, run ``job(station)``, close.
-        ``before_start(node)`` runs before the node subscribes (a recorder misses nothing).
-        ``key_optional``: without the fleet key, watch unsigned states only (no commands)."""
-        from swarmctl.agent.launch import LaunchError, ZenohOptions, fleet_key
-        from swarmctl.gcs.station import CommandFailed, GroundStation, warm_up
-        from swarmctl.gossip.node import GossipNode
+        """Open a ground station, let it hear the swarm, run ``job(station)``, close
+        (``gcs.session.ground_station``)."""
+        from swarmctl.gcs.session import ground_station
+        from swarmctl.gcs.station import CommandFailed
+        from swarmctl.gossip.session import SessionError, ZenohOptions
+
+        connect = self.connect or (() if self.zenoh_file else (DEFAULT_ROUTER,))
+        zenoh = ZenohOptions(self.zenoh_file, self.mode, connect)
 
         async def main() -> T:
-            try:
-                key = fleet_key(self.config)
-            except LaunchError:
-                if not key_optional or self.config.gossip.sign_states:
-                    raise
-                key = None
-            # the view's kernels load (or compile) before the session opens: on the loop
-            # they would block it for ~1 s, and the first view would show states that old
-            warm_up(self.config.uav.comm_range_m)
-            connect = self.connect or (() if self.zenoh_file else (DEFAULT_ROUTER,))
-            zenoh = ZenohOptions(self.zenoh_file, self.mode, connect)
-            transport = await zenoh.open(batched=True)  # a ground station hears the whole fleet
-            node = GossipNode(transport, self.config.gossip, key, None)
-            if before_start is not None:
-                before_start(node)
-            await node.start()
-            try:
-                station = GroundStation(node, self.config)
-                await station.settle()
+            async with ground_station(self.config, zenoh, before_start, key_optional) as station:
                 return await job(station)
-            finally:
-                await asyncio.wait_for(node.close(), 10)
 
         try:
             return asyncio.run(main())
-        except LaunchError as err:
+        except SessionError as err:
             raise UserError(str(err)) from None
         except CommandFailed as err:
             raise click.ClickException(str(err)) from None
@@ -153,12 +123,10 @@ def status(ctx: Context, watch: bool, interval: float, as_json: bool) -> None:
 
 
 def _report(outcome) -> None:
-    for node, ack in sorted(outcome.acks.items()):
-        click.echo(f"drone {node}: {'ok' if ack.ok else 'REFUSED'} {ack.reason}")
+    for line in outcome.lines():
+        click.echo(line)
     if not outcome.ok:
-        raise click.ClickException(
-            f"{outcome.what}: drones {outcome.failed()} refused or did not answer"
-        )
+        raise click.ClickException(outcome.failure())
     if outcome.detail:
         click.echo(outcome.detail)
 
@@ -175,15 +143,15 @@ def relocate(ctx: Context, channel: int, to_xy: str | None, to_latlon: str | Non
     if (to_xy is None) == (to_latlon is None):
         raise UserError("give exactly one of --to X,Y and --to-latlon LAT,LON")
     if to_xy is not None:
-        point = _point(to_xy, "--to")
+        target = point(to_xy, "--to")
     else:
-        lat, lon = _point(to_latlon, "--to-latlon")
+        lat, lon = point(to_latlon, "--to-latlon")
         if not (-90 <= lat <= 90 and -180 <= lon <= 180):
             raise UserError(f"--to-latlon {to_latlon}: not a latitude,longitude")
         origin = ctx.config.fleet.geo_origin
         e, n, _ = geodetic_to_enu(lat, lon, origin.alt_m, origin)
-        point = (e, n)
-    _report(ctx.run(lambda s: s.relocate(channel, point)))
+        target = (e, n)
+    _report(ctx.run(lambda s: s.relocate(channel, target)))
 
 
 @gcs.command()
@@ -193,8 +161,8 @@ def relocate(ctx: Context, channel: int, to_xy: str | None, to_latlon: str | Non
 @click.pass_obj
 def split(ctx: Context, channel: int, area: str, count: int) -> None:
     """Split COUNT drones off a network toward a new site (Algorithm 1, all-or-nothing)."""
-    point = _point(area, "--area")
-    _report(ctx.run(lambda s: s.split(channel, point, count)))
+    site = point(area, "--area")
+    _report(ctx.run(lambda s: s.split(channel, site, count)))
 
 
 @gcs.command()
@@ -246,7 +214,7 @@ def record(ctx: Context, out: Path, duration: float | None, append: bool) -> Non
 
     async def job(station):
         # Ctrl-C or SIGTERM ends the recording cleanly (said once they are caught)
-        await _until_stopped(duration, lambda: click.echo(f"recording to {out}", err=True))
+        await until_stopped(duration, lambda: click.echo(f"recording to {out}", err=True))
 
     try:
         with contextlib.suppress(KeyboardInterrupt):
@@ -304,12 +272,12 @@ def web(
                 click.echo(f"token for commands: {token}")
 
         try:
-            await _until_stopped(None, ready)
+            await until_stopped(None, ready)
         finally:
             await server.close()
 
     if replay is not None:
-        from swarmctl.gcs.recording import read_recording
+        from swarmctl.recording.format import read_recording
 
         try:
             server = map_run.replay_server(read_recording(replay), ctx.config)
@@ -327,28 +295,12 @@ def web(
         ctx.run(job, key_optional=True)
 
 
-async def _until_stopped(duration: float | None, ready: Callable[[], None]) -> None:
-    """Wait for Ctrl-C or a supervisor's SIGTERM (also when started with SIGINT ignored,
-    as a script's background job is), or ``duration`` seconds. ``ready()`` says the
-    command is up, once the signals are caught: a signal sent on seeing it is not lost."""
-    stop, loop = asyncio.Event(), asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-    ready()
-    try:
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(stop.wait(), duration)
-    finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.remove_signal_handler(sig)
-
-
 def open_recorder(
     path: Path, config: Config, config_path: Path | None = None, append: bool = False
 ) -> Recorder:
     import time
 
-    from swarmctl.gcs.recording import Recorder, header_for
+    from swarmctl.recording.format import Recorder, header_for
 
     try:
         header = header_for(config, config_path, time.time())

@@ -11,8 +11,7 @@ import msgspec
 import pytest
 
 from swarmctl.config import load_config
-from swarmctl.gcs import recording as rec_mod
-from swarmctl.gcs.recording import Header, Recorder, header_for, read_recording
+from swarmctl.recording import format as rec_mod
 from swarmctl.gossip.messages import (
     Ack,
     Action,
@@ -28,6 +27,7 @@ from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey
 from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport
+from swarmctl.recording.format import Header, Recorder, header_for, read_recording
 
 FIELD = (0.0, 0.0, 600.0, 600.0)
 

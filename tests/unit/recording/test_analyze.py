@@ -10,7 +10,8 @@ import pytest
 
 from swarmctl.config import load_config
 from swarmctl.core.events import EventModel, EventSet
-from swarmctl.gcs.analyze import (
+from swarmctl.gossip.messages import Flag, NodeState, Role
+from swarmctl.recording.analyze import (
     analyze,
     events_for,
     flight_window,
@@ -19,8 +20,7 @@ from swarmctl.gcs.analyze import (
     save_events,
     tracks_from,
 )
-from swarmctl.gcs.recording import Recorder, read_recording
-from swarmctl.gossip.messages import Flag, NodeState, Role
+from swarmctl.recording.format import Recorder, read_recording
 
 T0 = 1000.0  # the recorder's start (wall time); everything below is s after it
 

@@ -26,14 +26,15 @@ import zenoh
 from sitl_mock.fleet import FleetConfig, SimVehicle, home_offsets
 from sitl_mock.modes import Personality
 from sitl_mock.server import FleetThread, MockServer
-from swarmctl.agent.launch import ZenohOptions, run_agent, start_agents
+from swarmctl.agent.launch import run_agent, start_agents
 from swarmctl.agent.runtime import Agent
 from swarmctl.config import Config
 from swarmctl.geo import enu_to_geodetic
 from swarmctl.gossip.faulty import FaultyTransport, GossipFaults
 from swarmctl.gossip.node import GossipNode
+from swarmctl.gossip.router import router_config
 from swarmctl.gossip.security import FleetKey
-from swarmctl.router import router_config
+from swarmctl.gossip.session import ZenohOptions
 
 CLOSE_TIMEOUT_S = 10.0
 
@@ -167,7 +168,7 @@ class LocalFleet:
 
     async def start_router(self) -> None:
         """The router on its endpoint (again, after ``stop_router``: the sessions find it
-        within ~1 s, see swarmctl.router.RECONNECT)."""
+        within ~1 s, see swarmctl.gossip.router.RECONNECT)."""
         router_conf, _ = router_config([self.endpoint])
         self._router = await asyncio.wait_for(asyncio.to_thread(zenoh.open, router_conf), 15)
 

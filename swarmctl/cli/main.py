@@ -1,0 +1,28 @@
+"""The ``swarmctl`` command: one group, its sub-commands from the modules beside this one.
+
+User errors (bad config, bad values) end with one ``Error: ...`` line and exit code 2;
+results go to stdout, progress and diagnostics to stderr. Handlers only parse their
+options and print; what they run lives in the package below them.
+"""
+
+from __future__ import annotations
+
+import click
+
+from swarmctl.cli import demo, flying, ground, simulation
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="swarmctl")
+def cli() -> None:
+    """Virtual-force controller for large MAVLink drone swarms."""
+
+
+for _module in (simulation, flying, demo):
+    for _command in _module.COMMANDS:
+        cli.add_command(_command)
+cli.add_command(ground.gcs)
+
+
+def main() -> None:
+    cli(prog_name="swarmctl")
