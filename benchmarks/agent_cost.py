@@ -356,7 +356,7 @@ def probe(port: int, endpoint: str, config_path: str) -> dict[str, tuple[float, 
     session.fleet_key(config)  # read and checked, as start_agents does
     launch.link_settings(config)
     t["config and fleet key"] = time.perf_counter()
-    warm_up(config.flown_params(), config.field_box(), config.uav.comm_range_m)
+    warm_up(config.flown_params(), config.field_box())
     t["warm_up (numba kernels)"] = time.perf_counter()
 
     async def steps() -> None:

@@ -263,6 +263,7 @@ class Config(_Section):
         return VFParams(
             r_circle=vf.circle_radius_m,
             rho=vf.rho_m,
+            r_comm=self.uav.comm_range_m,
             eta_a=vf.eta_a,
             eta_r=vf.eta_r,
             eta_s=vf.eta_s,

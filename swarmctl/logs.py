@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import sys
 import time
+from collections.abc import Callable
 
 
 class JsonFormatter(logging.Formatter):
@@ -40,3 +42,29 @@ def setup_logging(as_json: bool = False, level: int = logging.INFO) -> None:
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(level)
+
+
+class NodeLog:
+    """One node's structured log lines (its id, the event, its fields: what ``--log-json``
+    prints); with ``once_per``, at most one line of that kind every ``every_s``."""
+
+    def __init__(
+        self, logger: logging.Logger, node_id: int, mono: Callable[[], float], every_s: float
+    ) -> None:
+        self._logger, self._node, self._mono, self._every_s = logger, node_id, mono, every_s
+        self._last: dict[str, float] = {}
+
+    def event(
+        self, what: str, once_per: str | None = None, level: int = logging.INFO, **fields: object
+    ) -> None:
+        if once_per is not None:
+            now = self._mono()
+            if now - self._last.get(once_per, -math.inf) < self._every_s:
+                return
+            self._last[once_per] = now
+        self._logger.log(
+            level,
+            "node %d: %s%s", self._node, what,
+            "".join(f" {k}={v}" for k, v in fields.items()),
+            extra={"node": self._node, "event": what, "fields": fields},
+        )  # fmt: skip

@@ -59,7 +59,6 @@ def force_update(
     t: float,
     params: VFParams,
     box: FieldBox,
-    r_comm: float,
 ) -> ForceUpdate:
     """Eqs. (3)-(12) for this drone through ``core.step.node_step`` (the simulator's code).
 
@@ -67,7 +66,9 @@ def force_update(
     channel within R_comm. A monitor that has not heard its root yet stays where it is.
     """
     if root.centre is None and not own.is_root:
-        return ForceUpdate((0.0, 0.0), own.centre, 0.0, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), 0)
+        zero = (0.0, 0.0)
+        return ForceUpdate(velocity=zero, centre=own.centre, cohesion=0.0, f_circle=zero,
+                           f_formation=zero, f_cohesion=zero, neighbours=0)  # fmt: skip
     rows = [s for s in heard if s.id != own.id]
     n = len(rows) + 1
     ids = np.empty(n, dtype=np.int64)
@@ -80,8 +81,7 @@ def force_update(
         cohesion[r], alive[r] = s.cohesion, in_network(s)
     role = OwnRole(own.is_root, root.centre if root.centre is not None else own.centre,
                    root.target, root.lattice_age, gathering_bound(root, params))  # fmt: skip
-    step = node_step(Heard(ids, pos, centre, channel, cohesion, alive), role, t, params, box,
-                     r_comm)  # fmt: skip
+    step = node_step(Heard(ids, pos, centre, channel, cohesion, alive), role, t, params, box)
     vx = (step.pos[0] - own.pos[0]) / params.dt
     vy = (step.pos[1] - own.pos[1]) / params.dt
     return ForceUpdate(
@@ -102,31 +102,20 @@ def gathering_bound(root: RootView, params: VFParams) -> float:
     return params.eta_s_gather if away and math.dist(root.centre, root.target) > 0.0 else math.nan
 
 
-def warm_up(params: VFParams, box: FieldBox, r_comm: float) -> None:
+def warm_up(params: VFParams, box: FieldBox) -> None:
     """Run the compiled kernels once, before any loop starts: numba compiles on first call
     (seconds without a cache), and on the event loop that would starve the vehicle links."""
-    from swarmctl.gossip.messages import NodeState
-
     cx, cy = (box.x_min + box.x_max) / 2, (box.y_min + box.y_max) / 2
     other = NodeState(
-        1,
-        0,
-        Role.MONITOR,
-        0.0,
-        1,
-        (cx + 1.0, cy),
-        (cx + 1.0, cy),
-        (0.0, 0.0),
-        0.0,
-        1.0,
-        1.0,
-        "guided",
-    )
+        id=1, channel=0, role=Role.MONITOR, t=0.0, seq=1, pos=(cx + 1.0, cy),
+        centre=(cx + 1.0, cy), vel=(0.0, 0.0), alt_m=0.0, cohesion=1.0, battery=1.0,
+        mode="guided",
+    )  # fmt: skip
     for is_root in (True, False):
-        own = Own(0, 0, is_root, (cx, cy), (cx, cy))
+        own = Own(id=0, channel=0, is_root=is_root, pos=(cx, cy), centre=(cx, cy))
         for age in (0.0, math.inf):  # coverage mode: an opening and an open net
             root = RootView((cx, cy), (cx + 5.0, cy), age)
-            force_update(own, [other], root, 0.0, params, box, r_comm)
+            force_update(own, [other], root, 0.0, params, box)
 
 
 class Orbit(NamedTuple):

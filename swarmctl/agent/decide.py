@@ -1,13 +1,15 @@
 """The agent's decisions as one pure transition function: ``decide(state, event, rules)``.
 
 Everything the agent decides (its phase, its holds and why, which flight operation runs,
-the failsafes of SPEC 6, the answers to commands) is a function of an immutable
-``AgentState`` and one input: a ``Sense`` of the vehicle and the network (every
-supervisor tick), an ``OpDone`` (an operation ended), or a ``CommandIn``. It returns the
-next state and the ``Action``s the shell must perform (start or cancel an operation, a
-best-effort vehicle command, withdraw or announce its presence, elect a root, answer a
-command, log). No I/O, no clock (times come in the inputs), no hidden fields: the shell
-(``runtime.Agent``) gathers inputs and performs actions, nothing else.
+the failsafes of SPEC 6, the answers to commands, whether it flies the VF step and joins
+an older network it meets) is a function of an immutable ``AgentState`` and one input: a
+``Sense`` of the vehicle and the network (every supervisor tick), a ``Period`` (the
+force loop's turn, every dT_m), an ``OpDone`` (an operation ended), or a ``CommandIn``.
+It returns the next state and the actions the shell must perform (start or cancel an
+operation, withdraw or announce its presence, elect a root, change channel, step, answer
+a command, log). No I/O, no clock (times come in the inputs), no hidden fields: the
+shell (``runtime.Agent``) gathers inputs and performs actions, nothing else, and its
+network membership changes only by performing them.
 
 Every phase change goes through ``TRANSITIONS``, the table docs/agent.md's diagram is
 checked against (tests/unit/agent/test_decide.py).
@@ -164,7 +166,7 @@ def initial(now: float, mono: float) -> AgentState:
 
 
 # --- inputs ------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Sense:
     """What the shell gathered at a supervisor tick."""
 
@@ -181,7 +183,7 @@ class Sense:
     duplicate_id: bool = False  # another node announces this drone's id
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class OpDone:
     """An operation ended: done, failed (``reason``) or cancelled (replaced, link lost)."""
 
@@ -195,7 +197,7 @@ class OpDone:
     latest: Telemetry | None = None  # the vehicle as it was at the end
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CommandIn:
     """A verified command (flight, relocation, channel) for this drone."""
 
@@ -210,7 +212,19 @@ class CommandIn:
     duplicate_id: bool = False  # another node announces this drone's id
 
 
-Input = Sense | OpDone | CommandIn
+@dataclass(frozen=True, kw_only=True)
+class Period:
+    """The force loop's turn (every dT_m): may it fly the VF step, and is there an older
+    network here to join (``Membership.joins_on_contact``)?"""
+
+    now: float  # the fleet's shared clock
+    position_known: bool  # fresh, finite telemetry
+    on_ground: bool  # ... that says it is on the ground
+    channel: int  # its channel now
+    older: int | None = None  # the channel of an older network met here, if any
+
+
+Input = Sense | OpDone | CommandIn | Period
 
 
 # --- actions -----------------------------------------------------------------------------
@@ -260,6 +274,23 @@ class TakeChannel:
 
 
 @dataclass(frozen=True)
+class ForgetLattice:
+    """On the ground: its network's next flight forms a new lattice (Membership)."""
+
+
+@dataclass(frozen=True)
+class Idle:
+    """No VF step this period (not flying it, or no position): no VF velocity."""
+
+
+@dataclass(frozen=True)
+class Step:
+    """Fly this period's VF step (the shell's force loop performs it)."""
+
+    now: float
+
+
+@dataclass(frozen=True)
 class Answer:
     ok: bool
     text: str
@@ -273,8 +304,8 @@ class Log:
     once_per: str | None = None  # at most one such line per LOG_EVERY_S
 
 
-Do = (Start | Cancel | Present | Elect | Rejoined | Relocate | TakeChannel | Answer
-      | Log)  # fmt: skip
+Do = (Start | Cancel | Present | Elect | Rejoined | Relocate | TakeChannel | ForgetLattice
+      | Idle | Step | Answer | Log)  # fmt: skip
 
 
 ILLEGAL = "bug: a phase change missing from TRANSITIONS"
@@ -285,6 +316,8 @@ def decide(state: AgentState, event: Input, rules: Rules) -> tuple[AgentState, l
     out: list[Do] = []
     if isinstance(event, Sense):
         state = _sense(state, event, rules, out)
+    elif isinstance(event, Period):
+        state = _period(state, event, rules, out)
     elif isinstance(event, OpDone):
         state = _op_done(state, event, rules, out)
     else:
@@ -370,6 +403,22 @@ def _sense(state: AgentState, s: Sense, rules: Rules, out: list[Do]) -> AgentSta
     if state.phase in VF_PHASES and s.root_lost and s.others_in_channel:
         # alone, isolation handles it: electing itself would split the channel
         out.append(Elect())
+    return state
+
+
+# --- the force loop's turn ---------------------------------------------------------------
+def _period(state: AgentState, p: Period, rules: Rules, out: list[Do]) -> AgentState:
+    """Flying the VF scheme with a position: step (after joining the older network met
+    here, unless joining is left to the operator); else no VF velocity."""
+    if p.on_ground:
+        out.append(ForgetLattice())
+    if not p.position_known or state.phase not in VF_PHASES:
+        out.append(Idle())
+        return state
+    if p.older is not None and rules.settings.join_on_contact:
+        out += [Log("met an older network: joining it", {"channel": p.older, "left": p.channel}),
+                TakeChannel(p.older)]  # fmt: skip
+    out.append(Step(p.now))
     return state
 
 

@@ -82,7 +82,7 @@ async def start_agents(
     if len(set(ids)) != len(ids):
         raise LaunchError("agent ids repeat: each agent needs an id of its own")
     key, settings, fleet = fleet_key(config), link_settings(config), fleet_of(config)
-    warm_up(config.flown_params(), config.field_box(), config.uav.comm_range_m)
+    warm_up(config.flown_params(), config.field_box())
     try:
         links = [open_link(vehicle, settings) for vehicle in vehicles]
     except ValueError as err:

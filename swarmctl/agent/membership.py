@@ -75,8 +75,9 @@ class Membership:
     # --- as root -----------------------------------------------------------------------
     def beacon(self, centre: Vec2, t: float, seq: int) -> RootBeacon:
         return RootBeacon(
-            self.channel, self.node_id, t, seq, centre, self.target, self.epoch,
-            self.lattice_t0, self.founded, self.apart,
+            channel=self.channel, root=self.node_id, t=t, seq=seq, centre=centre,
+            target=self.target, epoch=self.epoch, lattice_t0=self.lattice_t0,
+            founded=self.founded, apart=self.apart,
         )  # fmt: skip
 
     def begin_lattice(self, now: float) -> None:
@@ -159,7 +160,21 @@ class Membership:
         target, at = (self.target, centre) if self.is_root else (self.root_target, self.root_centre)
         return target is not None and (at is None or math.dist(at, target) > ARRIVED_M)
 
+    def rejoined(self, now: float) -> None:
+        """Back in velocity control: the root-loss grace runs from now (not while it
+        waited on the ground or held)."""
+        self.joined_at = max(self.joined_at, now)
+
     # --- hearing -----------------------------------------------------------------------
+    def hear(
+        self, entry: tuple[float, RootBeacon] | None, heard: Sequence[NodeState], now: float
+    ) -> None:
+        """What the network says, taken in before each decision: the channel's best fresh
+        beacon (``entry``: when it arrived, and it) and the states heard."""
+        if entry is not None:
+            self.hear_beacon(entry[1], entry[0])
+        self.hear_root_state(heard, now)
+
     def hear_beacon(self, beacon: RootBeacon | None, heard_at: float) -> None:
         """The channel's best fresh beacon (the gossip table keeps the best one) and when it
         arrived: the root counts as heard then, not whenever the table is read."""

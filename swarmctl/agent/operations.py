@@ -1,8 +1,8 @@
-"""The flight operations' vehicle I/O: what the shell runs when ``decide`` starts one.
+"""The flight operations: their vehicle I/O, and the one task that runs them.
 
 Each script only talks to the vehicle link (with its waits, retries and deadlines) and
 returns or raises; what follows from its end (the phase, a hold and its reason, a retry)
-is ``decide``'s, from the ``OpDone`` the shell reports.
+is ``decide``'s, from the ``OpDone`` that ``Operations`` reports.
 """
 
 from __future__ import annotations
@@ -12,7 +12,8 @@ import contextlib
 from collections.abc import Awaitable, Callable
 from typing import Protocol
 
-from swarmctl.agent.decide import Op
+from swarmctl.agent.decide import Op, OpDone, Running
+from swarmctl.agent.phases import Phase
 from swarmctl.agent.settings import AgentSettings
 from swarmctl.config import Config
 from swarmctl.vehicle.link import VehicleLink
@@ -33,7 +34,12 @@ class Agent(Protocol):
     link: VehicleLink
     settings: AgentSettings
     config: Config
+    errors: int
 
+    @property
+    def phase(self) -> Phase: ...
+
+    def now(self) -> float: ...
     def mono(self) -> float: ...
     def reopen_link(self) -> None: ...
     def event(self, what: str, once_per: str | None = None, **fields: object) -> None: ...
@@ -138,3 +144,62 @@ def scripts(agent: Agent) -> dict[Op, Callable[[], Awaitable[object]]]:
         Op.RTL: link.rtl,
         Op.RELEASE: lambda: release(agent),
     }
+
+
+class Operations:
+    """The one flight operation under way, as a task: started and cancelled as ``decide``
+    says, its end (done, failed, cancelled) reported back through ``report``."""
+
+    def __init__(self, agent: Agent, report: Callable[[OpDone], object]) -> None:
+        self._agent, self._report = agent, report
+        self.task: asyncio.Task[tuple[bool, str]] | None = None
+        self._seq = 0  # the running one's Running.seq
+
+    def start(self, running: Running) -> None:
+        """Run ``running``: a different one still running is cancelled (unless it is the
+        one that just ended and started this), the same one joined."""
+        if self.task is not None and not self.task.done():
+            if self._seq == running.seq:
+                return
+            if self.task is not asyncio.current_task():
+                self.task.cancel()
+        self._seq = running.seq
+        self.task = asyncio.get_running_loop().create_task(self._run(running))
+
+    def cancel(self) -> None:
+        if self.task is not None:
+            self.task.cancel()
+
+    async def close(self) -> None:
+        """Cancel the one running, and wait for it to end."""
+        if self.task is not None:
+            self.task.cancel()
+            await asyncio.gather(self.task, return_exceptions=True)
+
+    async def _run(self, running: Running) -> tuple[bool, str]:
+        """One operation's script, reported to ``decide`` however it ends."""
+        op = running.op
+        script = scripts(self._agent)[op]
+        try:
+            result = await script()
+        except asyncio.CancelledError:
+            self._ended(running, ok=False, cancelled=True)
+            raise
+        except (VehicleError, Refused) as err:
+            reason = str(err)
+        except Exception as err:  # a bug: answer and log it, do not lose it in a task
+            reason = f"{type(err).__name__}: {err}"
+            self._agent.errors += 1
+        else:
+            self._ended(running, ok=True, latest=result if isinstance(result, Telemetry) else None)
+            return True, f"{op.value}: {self._agent.phase.value}"
+        self._ended(running, ok=False, reason=reason)
+        return False, f"{op.value}: {reason}"
+
+    def _ended(self, running: Running, ok: bool, reason: str = "", cancelled: bool = False,
+               latest: Telemetry | None = None) -> None:  # fmt: skip
+        a = self._agent
+        self._report(OpDone(
+            seq=running.seq, op=running.op, now=a.now(), mono=a.mono(), ok=ok, reason=reason,
+            cancelled=cancelled, latest=latest if latest is not None else a.link.latest,
+        ))  # fmt: skip

@@ -31,3 +31,9 @@ class LoopStats:
     updates: int = 0
     overruns: int = 0  # periods skipped because an update came more than dT_m late
     lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=600))
+    late_s: float = 0.0  # how late the update under way woke (its trace says)
+
+    def late(self, seconds: float) -> None:
+        """The force update under way woke ``seconds`` past its grid point."""
+        self.lateness_s.append(seconds)
+        self.late_s = seconds

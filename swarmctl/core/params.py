@@ -15,6 +15,7 @@ class VFParams(NamedTuple):
 
     r_circle: float  # R_circle, m
     rho: float  # formation threshold between circle centres, m
+    r_comm: float  # R_comm: who is a neighbour (SPEC 3), m
     eta_a: float  # formation attraction gain, 1/m
     eta_r: float  # formation repulsion gain, 1/m
     eta_s: float  # cohesion gain (bound of one cohesion term)

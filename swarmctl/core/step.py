@@ -138,9 +138,7 @@ class NodeStep(NamedTuple):
     neighbours: int  # rows that counted: same channel, alive, trusted, within R_comm
 
 
-def node_step(
-    heard: Heard, own: OwnRole, t: float, params: VFParams, box: FieldBox, r_comm: float
-) -> NodeStep:
+def node_step(heard: Heard, own: OwnRole, t: float, params: VFParams, box: FieldBox) -> NodeStep:
     """A drone's own step over its neighbour table (row 0: itself).
 
     Neighbours are selected here exactly as the simulator selects them (same channel,
@@ -169,7 +167,7 @@ def node_step(
     cohesion[0] = cohesion_value(
         centre[:1], root_centre[:1], is_root[:1], params.c_max, params.d_max
     )[0]
-    ptr, idx = neighbour_csr(pos, heard.channel, alive, heard.ids, r_comm, 1)
+    ptr, idx = neighbour_csr(pos, heard.channel, alive, heard.ids, params.r_comm, 1)
     sight = None
     if params.square:
         sight = neighbour_csr(pos, heard.channel, alive, heard.ids, sight_range(params), 1)

@@ -79,14 +79,16 @@ def _write_period(rec: Recorder, swarm: Swarm, k: int, t: float, vel: np.ndarray
     for i in np.flatnonzero(swarm.alive).tolist():
         role = Role.ROOT if roots[i] else Role.MONITOR
         state = NodeState(
-            ids[i], channel[i], role, t, k, tuple(pos[i]), tuple(centre[i]), tuple(v[i]),
-            0.0, COHESION, math.nan, MODE, flags=0, phase=PHASE,
+            id=ids[i], channel=channel[i], role=role, t=t, seq=k, pos=tuple(pos[i]),
+            centre=tuple(centre[i]), vel=tuple(v[i]), alt_m=0.0, cohesion=COHESION,
+            battery=math.nan, mode=MODE, flags=0, phase=PHASE,
         )  # fmt: skip
         rec.write(state, t=t)
     for i in np.flatnonzero(swarm.is_root & swarm.alive).tolist():
         target = swarm.target[i]
         goal = (float(target[0]), float(target[1])) if np.isfinite(target).all() else None
-        beacon = RootBeacon(channel[i], ids[i], t, k, tuple(centre[i]), goal, 0)
+        beacon = RootBeacon(channel=channel[i], root=ids[i], t=t, seq=k,
+                            centre=tuple(centre[i]), target=goal, epoch=0)  # fmt: skip
         rec.write(beacon, t=t)
 
 

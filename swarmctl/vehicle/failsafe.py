@@ -1,59 +1,18 @@
-"""The autopilot failsafe parameters this controller relies on, per autopilot.
+"""Checking the autopilot failsafe parameters this controller relies on.
 
 When an agent dies, the autopilot's own timeouts are the last line: the drone must brake
-within about a second and then hover. These are the parameters that make it so, with the
-values chosen (README "Connecting a real drone" says why); each adapter reads them at
-connect and sets them (``link.autopilot_failsafe: set``) or only warns (``verify``).
+within about a second and then hover. Each autopilot's profile names the parameters that
+make it so (``autopilots``; docs/real_drones.md says why those values); each adapter
+reads them at connect and sets them (``link.autopilot_failsafe: set``) or only warns
+(``verify``).
 """
 
 from __future__ import annotations
 
-import enum
-from dataclasses import dataclass
 from typing import Protocol
 
-from swarmctl.vehicle.settings import LinkOptions
-from swarmctl.vehicle.types import Autopilot, FailsafeCheck, VehicleError
-
-PX4_HOLD_ON_OFFBOARD_LOSS = 5  # COM_OBL_RC_ACT: 5 = Hold (0, the default, is Position mode)
-
-
-class ParamType(enum.IntEnum):
-    """MAV_PARAM_TYPE of the parameters used here."""
-
-    INT32 = 6
-    REAL32 = 9
-
-
-@dataclass(frozen=True, slots=True)
-class FailsafeParam:
-    name: str
-    value: float
-    ptype: ParamType
-    why: str
-
-
-def failsafe_params(autopilot: Autopilot, options: LinkOptions) -> list[FailsafeParam]:
-    """What a dead controller leaves to the autopilot: stop within a second, then hover."""
-    if autopilot is Autopilot.ARDUPILOT:
-        return [
-            FailsafeParam(
-                "GUID_TIMEOUT", options.guided_timeout_s, ParamType.REAL32,
-                "GUIDED brakes this long after the last velocity setpoint",
-            ),
-        ]  # fmt: skip
-    if autopilot is Autopilot.PX4:
-        return [
-            FailsafeParam(
-                "COM_OF_LOSS_T", options.offboard_loss_timeout_s, ParamType.REAL32,
-                "offboard loss is declared this long after the last setpoint",
-            ),
-            FailsafeParam(
-                "COM_OBL_RC_ACT", PX4_HOLD_ON_OFFBOARD_LOSS, ParamType.INT32,
-                "after offboard loss: Hold (the default 0, Position mode, sinks without RC)",
-            ),
-        ]  # fmt: skip
-    return []
+from swarmctl.vehicle.autopilots.base import FailsafeParam, ParamType
+from swarmctl.vehicle.types import FailsafeCheck, VehicleError
 
 
 class Params(Protocol):

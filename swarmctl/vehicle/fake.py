@@ -23,7 +23,7 @@ from collections.abc import AsyncIterator
 from urllib.parse import parse_qs
 
 from swarmctl.geo import Enu
-from swarmctl.vehicle.failsafe import failsafe_params
+from swarmctl.vehicle.autopilots.ardupilot import PROFILE as ARDUCOPTER
 from swarmctl.vehicle.link import Broadcast, Clock, SetpointGuard
 from swarmctl.vehicle.settings import LinkSettings
 from swarmctl.vehicle.types import (
@@ -133,7 +133,7 @@ class FakeLink:
         failsafe as unset (``failsafe=unset``)."""
         self._refuse("ensure_failsafe")
         if self._failsafe_unset:
-            wanted = failsafe_params(Autopilot.ARDUPILOT, self._settings)
+            wanted = ARDUCOPTER.failsafe_params(self._settings)
             return [FailsafeCheck(p.name, p.value, 3.0, False, "fake: not set") for p in wanted]
         return []
 

@@ -20,12 +20,12 @@ from __future__ import annotations
 import asyncio
 import math
 from collections import deque
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Protocol
 
 from swarmctl.geo import Enu
 from swarmctl.vehicle.settings import LinkSettings
-from swarmctl.vehicle.types import Autopilot, FailsafeCheck, Setpoint, Telemetry
+from swarmctl.vehicle.types import Autopilot, CommandDenied, FailsafeCheck, Setpoint, Telemetry
 
 Clock = Callable[[], float]
 MODE_RETRY_S = 1.5  # a mode change accepted but not shown this long is asked for again (PX4)
@@ -214,6 +214,22 @@ def open_link(url: str, settings: LinkSettings, clock: Clock | None = None) -> V
     module, cls = target.split(":")
     factory: LinkFactory = getattr(importlib.import_module(module), cls)
     return factory(url, settings, clock or time.monotonic)
+
+
+async def arm_explained(
+    arm: Callable[[], Awaitable[None]], texts: StatusTexts, clock: Clock
+) -> None:
+    """``arm()``; a refusal carries the autopilot's own reason when it gave one (the
+    STATUSTEXT that follows its answer), for both adapters."""
+    asked = clock()
+    try:
+        await arm()
+    except CommandDenied as refused:
+        await asyncio.sleep(0.1)  # the autopilot's reason follows its ACK
+        reason = texts.arm_reason(asked)
+        if reason:
+            raise CommandDenied(refused.command, refused.result, reason) from None
+        raise
 
 
 class StatusTexts:

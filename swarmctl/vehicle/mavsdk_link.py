@@ -40,8 +40,10 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 
 from swarmctl.geo import Enu
-from swarmctl.vehicle.failsafe import ParamType, check_failsafe, failsafe_params
-from swarmctl.vehicle.link import MODE_RETRY_S, Clock, SetpointGuard
+from swarmctl.vehicle.autopilots.base import ParamType
+from swarmctl.vehicle.autopilots.px4 import PROFILE as PX4
+from swarmctl.vehicle.failsafe import check_failsafe
+from swarmctl.vehicle.link import MODE_RETRY_S, Clock, SetpointGuard, arm_explained
 from swarmctl.vehicle.mavsdk_stream import ZERO, SetpointStream
 from swarmctl.vehicle.mavsdk_telemetry import TelemetryFollower, VehicleState
 from swarmctl.vehicle.settings import LinkSettings
@@ -95,6 +97,7 @@ class MavsdkLink:
     """One PX4 vehicle behind the ``VehicleLink`` interface, over MAVSDK."""
 
     autopilot = Autopilot.PX4
+    profile = PX4
 
     def __init__(self, url: str, settings: LinkSettings, clock: Clock) -> None:
         scheme, _, address = url.partition(":")
@@ -372,7 +375,7 @@ class MavsdkLink:
     def _stranded_in_offboard(self) -> bool:
         """PX4 after a landing: disarmed, back in OFFBOARD, no setpoint stream of ours."""
         s = self._state
-        return s.armed_heard and not s.armed and s.mode is FlightMode.GUIDED
+        return s.armed_heard and PX4.stranded(s.armed, s.mode, self._stream.active)
 
     async def _leave_stale_offboard(self) -> None:
         _, action, _ = self._plugins("hold")
@@ -390,20 +393,15 @@ class MavsdkLink:
         _, action, _ = self._plugins("arm")
         if self._stranded_in_offboard():
             await self._leave_stale_offboard()
-        asked = self._clock()
-        try:
-            await self._call("arm", action.arm(), command=ARM_DISARM)
-        except CommandDenied as refused:
-            await asyncio.sleep(0.1)  # the reason follows the answer
-            reason = self._follower.texts.arm_reason(asked)
-            if reason:
-                raise CommandDenied(refused.command, refused.result, reason) from None
-            raise
+        await arm_explained(
+            lambda: self._call("arm", action.arm(), command=ARM_DISARM), self._follower.texts,
+            self._clock,
+        )  # fmt: skip
         await self._until("arm", lambda: self._state.armed, self._settings.mode_timeout_s, "armed")
 
     async def ensure_failsafe(self, apply: bool) -> list[FailsafeCheck]:
         """Read (and with ``apply`` set) PX4's offboard-loss parameters (param plugin)."""
-        wanted = failsafe_params(Autopilot.PX4, self._settings)
+        wanted = PX4.failsafe_params(self._settings)
         params = _PluginParams(self)
         return await check_failsafe(params, wanted, apply, self._settings.command_timeout_s)
 

@@ -30,9 +30,17 @@ from collections.abc import AsyncIterator, Coroutine
 from typing import Any
 
 from swarmctl.geo import Enu, enu_to_ned
-from swarmctl.vehicle import modes
-from swarmctl.vehicle.failsafe import check_failsafe, failsafe_params
-from swarmctl.vehicle.link import MODE_RETRY_S, Broadcast, Clock, SetpointGuard, StatusTexts
+from swarmctl.vehicle.autopilots import KNOWN, for_heartbeat
+from swarmctl.vehicle.autopilots.base import Profile
+from swarmctl.vehicle.failsafe import check_failsafe
+from swarmctl.vehicle.link import (
+    MODE_RETRY_S,
+    Broadcast,
+    Clock,
+    SetpointGuard,
+    StatusTexts,
+    arm_explained,
+)
 from swarmctl.vehicle.mavlink_commands import CommandSender, Waiters
 from swarmctl.vehicle.mavlink_params import ParamClient
 from swarmctl.vehicle.mavlink_telemetry import KEPT as _KEPT
@@ -75,27 +83,18 @@ VELOCITY_ACCEL = VELOCITY_ONLY & ~(  # the same, with the acceleration as feed-f
     | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
     | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
 )
-_AUTOPILOTS = {
-    M.MAV_AUTOPILOT_ARDUPILOTMEGA: Autopilot.ARDUPILOT,
-    M.MAV_AUTOPILOT_PX4: Autopilot.PX4,
-}
 _STREAMS = (  # message, rate in Hz (None: the telemetry rate)
     (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, None),
     (M.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
     (M.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0),
     (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
 )
-_ARDUPILOT_STREAMS = ((M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2.0),)  # its position estimate
 _UNUSED_STREAMS = (  # never read by the agent: stopped with link.stop_unused_streams
     M.MAVLINK_MSG_ID_ATTITUDE,
     M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     M.MAVLINK_MSG_ID_VFR_HUD,
 )
 _DEAD_WAKEUPS = 50  # readable with nothing to read this many times in a row: EOF
-# ArduPilot arms (in GUIDED) only with an absolute horizontal position, not dead-reckoning
-# (Copter::ekf_has_absolute_position once armed): EKF_STATUS_REPORT flags
-_EKF_POSITION = M.EKF_POS_HORIZ_ABS
-_EKF_NO_POSITION = M.EKF_CONST_POS_MODE
 _FAILSAFE_STATES = (M.MAV_STATE_CRITICAL, M.MAV_STATE_EMERGENCY)
 _RC = M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
 
@@ -114,7 +113,8 @@ class PymavlinkLink:
         self._commands = CommandSender(self._send_command, clock)
         self._waiters = Waiters()
         self._operation = asyncio.Lock()  # one flight operation at a time
-        self._autopilot, self._sysid = Autopilot.OTHER, settings.vehicle_sysid or 0
+        self._profile: Profile | None = None  # the autopilot's, from its first heartbeat
+        self._sysid = settings.vehicle_sysid or 0
         self._known = False  # heard our autopilot at least once
         self._last_heartbeat_s = -math.inf
         self._msgs: dict[str, Any] = {}  # latest message of each type we use
@@ -122,13 +122,20 @@ class PymavlinkLink:
         self._empty_wakeups = 0
         self._texts = StatusTexts(clock)
         self._params = ParamClient(self._send_param_read, self._send_param_set,
-                                   bytewise=lambda: self._autopilot is Autopilot.PX4)  # fmt: skip
+                                   bytewise=lambda: self.profile.bytewise_params)  # fmt: skip
         self.counters: Counter[str] = Counter()
 
     # --- identity and state ------------------------------------------------------------
     @property
     def autopilot(self) -> Autopilot:
-        return self._autopilot
+        return self._profile.autopilot if self._profile is not None else Autopilot.OTHER
+
+    @property
+    def profile(self) -> Profile:
+        """The autopilot's profile (known once connected)."""
+        if self._profile is None:
+            raise VehicleError(f"{self._device}: no autopilot heard yet")
+        return self._profile
 
     @property
     def system_id(self) -> int:
@@ -149,7 +156,9 @@ class PymavlinkLink:
     @property
     def mode(self) -> FlightMode:
         hb = self._msgs.get("HEARTBEAT")
-        return modes.decode(self._autopilot, hb.custom_mode) if hb else FlightMode.UNKNOWN
+        if hb is None or self._profile is None:
+            return FlightMode.UNKNOWN
+        return self._profile.decode_mode(hb.custom_mode)
 
     @property
     def armed(self) -> bool:
@@ -181,8 +190,8 @@ class PymavlinkLink:
                 raise NoHeartbeat(
                     f"{self._device}: no autopilot heartbeat within {timeout_s:g} s"
                 ) from None
-            if self._autopilot is Autopilot.OTHER:
-                raise VehicleError(f"{self._device}: autopilot is neither ArduPilot nor PX4")
+            if self._profile is None:
+                raise VehicleError(f"{self._device}: autopilot is none of {KNOWN}")
         except VehicleError:
             await self.close()
             raise
@@ -213,7 +222,7 @@ class PymavlinkLink:
 
     async def _request_streams(self) -> None:
         """Ask for the rates we need; an autopilot that refuses keeps its defaults."""
-        extra = _ARDUPILOT_STREAMS if self._autopilot is Autopilot.ARDUPILOT else ()
+        extra = self.profile.extra_streams
         stop = _UNUSED_STREAMS if self._settings.stop_unused_streams else ()
         for msg_id, hz in (*_STREAMS, *extra, *((m, -1.0) for m in stop)):
             interval_us = -1.0 if hz == -1.0 else 1e6 / (hz or self._settings.telemetry_rate_hz)
@@ -271,7 +280,7 @@ class PymavlinkLink:
             missing.append("3D GPS fix")
         if "HOME_POSITION" not in self._msgs:
             missing.append("home position")
-        if self._autopilot is Autopilot.ARDUPILOT and not self.position_estimate:
+        if not self.position_estimate:
             missing.append("position estimate (EKF not using GPS yet)")
         if self._stranded_in_offboard():
             missing.append("a mode to arm in (OFFBOARD without setpoints after a landing)")
@@ -287,20 +296,16 @@ class PymavlinkLink:
 
     @property
     def position_estimate(self) -> bool:
-        """ArduPilot's EKF has an absolute horizontal position (not constant-position
-        mode); always True for other autopilots (their pre-arm bit covers it)."""
-        if self._autopilot is not Autopilot.ARDUPILOT:
-            return True
+        """The autopilot's estimator has the position arming needs (its profile says
+        which: ArduCopter's EKF_STATUS_REPORT flags)."""
         ekf = self._msgs.get("EKF_STATUS_REPORT")
-        return bool(ekf and ekf.flags & _EKF_POSITION and not ekf.flags & _EKF_NO_POSITION)
+        return self._profile is None or self._profile.position_estimate(ekf and ekf.flags)
 
     def _stranded_in_offboard(self) -> bool:
-        """PX4 after a landing: disarmed, back in OFFBOARD, no setpoint stream of ours."""
-        return (
-            self._autopilot is Autopilot.PX4
-            and not self.armed
-            and self.mode is FlightMode.GUIDED
-            and self._stream_task is None
+        """Disarmed where it cannot arm (PX4 after a landing: back in OFFBOARD)."""
+        streaming = self._stream_task is not None
+        return self._profile is not None and self._profile.stranded(
+            self.armed, self.mode, streaming
         )
 
     async def _leave_stale_offboard(self) -> None:
@@ -311,7 +316,7 @@ class PymavlinkLink:
                     await self._set_mode(FlightMode.HOLD)
 
     async def ensure_failsafe(self, apply: bool) -> list[FailsafeCheck]:
-        wanted = failsafe_params(self._autopilot, self._settings)
+        wanted = self.profile.failsafe_params(self._settings)
         return await check_failsafe(self._params, wanted, apply, self._settings.mode_timeout_s)
 
     async def close(self) -> None:
@@ -341,8 +346,9 @@ class PymavlinkLink:
             self._own_mode_change = True
             self._start_stream()  # PX4 accepts OFFBOARD only while setpoints arrive
             try:
-                if self._autopilot is Autopilot.PX4 and self.mode is not FlightMode.GUIDED:
-                    await asyncio.sleep(0.5)  # half a second of setpoints, even over a lossy radio
+                lead = self.profile.stream_before_guided_s  # PX4 takes it once they arrive
+                if lead > 0 and self.mode is not FlightMode.GUIDED:
+                    await asyncio.sleep(lead)
                 await self._set_mode(FlightMode.GUIDED, retry_rejected=True)
             except BaseException:
                 if started:
@@ -352,23 +358,19 @@ class PymavlinkLink:
                 self._own_mode_change = False
 
     async def arm(self) -> None:
-        """Arm; an ArduCopter is put in GUIDED first (companion computers arm there, and
-        its GUIDED takeoff needs it), a PX4 stranded in OFFBOARD in Hold. A refusal says
-        why when the autopilot did (its STATUSTEXT, e.g. "Arm: Need Position Estimate")."""
+        """Arm, in the mode the profile arms in (ArduCopter: GUIDED, where companion
+        computers arm and its GUIDED takeoff needs it), a stranded PX4 put in Hold first. A
+        refusal says why when the autopilot did (its STATUSTEXT, e.g. "Arm: Need Position
+        Estimate")."""
         async with self._operation:
-            if self._autopilot is Autopilot.ARDUPILOT and self.mode is not FlightMode.GUIDED:
-                await self._set_mode(FlightMode.GUIDED)
+            wanted = self.profile.arm_mode
+            if wanted is not None and self.mode is not wanted:
+                await self._set_mode(wanted)
             if self._stranded_in_offboard():
                 await self._set_mode(FlightMode.HOLD)
-            asked = self._clock()
-            try:
-                await self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-            except CommandDenied as refused:
-                await asyncio.sleep(0.1)  # the autopilot's reason follows its ACK
-                reason = self._texts.arm_reason(asked)
-                if reason:
-                    raise CommandDenied(refused.command, refused.result, reason) from None
-                raise
+            await arm_explained(
+                lambda: self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1), self._texts, self._clock
+            )
             await self._until(lambda: self.armed, self._settings.mode_timeout_s, "armed")
 
     async def disarm(self) -> None:
@@ -385,17 +387,12 @@ class PymavlinkLink:
             if self.airborne:
                 raise CommandDenied("NAV_TAKEOFF", "DENIED", "already in the air")
             self._cancel_stream()  # a velocity setpoint would abort a GUIDED takeoff
-            nan = math.nan
-            if self._autopilot is Autopilot.ARDUPILOT:  # GUIDED takeoff, altitude above home
-                if self.mode is not FlightMode.GUIDED:
-                    await self._set_mode(FlightMode.GUIDED)
-                await self._command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, 0, 0, altitude_m)
-            else:  # PX4 takes param7 as AMSL: from where the vehicle stands now, not the
-                gpi = self._msgs.get("GLOBAL_POSITION_INT")  # boot-time home altitude
-                if gpi is None:
-                    raise NotReady("takeoff: no position yet")
-                amsl = gpi.alt / 1000.0 + altitude_m
-                await self._command(M.MAV_CMD_NAV_TAKEOFF, nan, 0, 0, nan, nan, nan, amsl)
+            gpi = self._msgs.get("GLOBAL_POSITION_INT")
+            params = self.profile.takeoff_params(altitude_m, gpi.alt / 1000.0 if gpi else None)
+            wanted = self.profile.arm_mode  # ArduCopter: a GUIDED takeoff
+            if wanted is not None and self.mode is not wanted:
+                await self._set_mode(wanted)
+            await self._command(M.MAV_CMD_NAV_TAKEOFF, *params)
             target = altitude_m - self._settings.altitude_tolerance_m
             await self._until(
                 lambda: self._latest is not None and self._latest.altitude_rel_m >= target,
@@ -467,8 +464,7 @@ class PymavlinkLink:
         """DO_SET_MODE until the heartbeat shows ``mode``: a "not yet" (PX4 while the
         offboard signal builds) with ``retry_rejected``, and an accepted change that does
         not show within MODE_RETRY_S (seen on real PX4), are asked for again."""
-        custom = modes.REQUEST[self._autopilot][mode]
-        params = modes.set_mode_params(self._autopilot, custom)
+        params = self.profile.set_mode_params(self.profile.request(mode))
         deadline = self._clock() + self._settings.mode_timeout_s
         while True:
             try:
@@ -600,7 +596,7 @@ class PymavlinkLink:
                 self.counters["other_sources"] += 1  # not the vehicle we were told to fly
                 return
             self._sysid, self._known = msg.get_srcSystem(), True
-            self._autopilot = _AUTOPILOTS.get(msg.autopilot, Autopilot.OTHER)
+            self._profile = for_heartbeat(msg.autopilot)
             if self._conn is not None:
                 self._conn.mav.srcSystem = self._sysid  # speak as the vehicle from now on
         elif not self.healthy:  # back after a silence (reboot?): forget, ask again

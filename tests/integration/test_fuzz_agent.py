@@ -60,7 +60,7 @@ def test_hostile_gossip_never_reaches_the_setpoints_and_commands_still_work():
                         sent += 1
                         await asyncio.sleep(0.01)
                         for agent in agents.values():
-                            sp = agent._setpoint
+                            sp = agent.controller.setpoint
                             assert all(math.isfinite(v) for v in sp), (kind, name, value, sp)
                             assert math.hypot(*sp) <= s_max, (kind, name, value, sp)
             assert answered == sum(len(v) for v in BAD["command"].values())

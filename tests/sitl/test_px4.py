@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from swarmctl.vehicle.modes import Px4Auto, Px4Main, px4_custom_mode
+from swarmctl.vehicle.autopilots.px4 import Px4Auto, Px4Main, px4_custom_mode
 from tests.sitl import scenario
 from tests.sitl.autopilots import Px4Fleet, observing
 from tests.sitl.flight import SitlFlight, homes, wait

@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 
 from sitl_mock import modes as mock
-from swarmctl.vehicle import modes as ours
+from swarmctl.vehicle.autopilots import ardupilot, px4
 
 # ArduCopter mode.h, Mode::Number
 ARDUCOPTER = {
@@ -33,11 +33,11 @@ PX4_AUTO = {
 @pytest.mark.parametrize(
     ("table", "documented"),
     [
-        (ours.CopterMode, ARDUCOPTER),
+        (ardupilot.CopterMode, ARDUCOPTER),
         (mock.CopterMode, ARDUCOPTER),
-        (ours.Px4Main, PX4_MAIN),
+        (px4.Px4Main, PX4_MAIN),
         (mock.Px4MainMode, PX4_MAIN),
-        (ours.Px4Auto, PX4_AUTO),
+        (px4.Px4Auto, PX4_AUTO),
         (mock.Px4SubMode, PX4_AUTO),
     ],
     ids=lambda v: f"{v.__module__}.{v.__name__}" if isinstance(v, type) else "documented",
@@ -54,7 +54,7 @@ def test_every_mode_number_is_the_autopilots(table, documented):
 )
 def test_px4_packing_agrees_and_is_px4s(main, sub):
     want = (PX4_AUTO.get(sub, 0) << 24) | (PX4_MAIN[main] << 16)
-    assert ours.px4_custom_mode(ours.Px4Main[main], ours.Px4Auto[sub] if sub else 0) == want
+    assert px4.px4_custom_mode(px4.Px4Main[main], px4.Px4Auto[sub] if sub else 0) == want
     mock_sub = mock.Px4SubMode[sub] if sub else mock.Px4SubMode.NONE
     assert mock.px4_custom_mode(mock.Px4MainMode[main], mock_sub) == want
     if (main, sub) == ("AUTO", "LOITER"):
@@ -62,12 +62,12 @@ def test_px4_packing_agrees_and_is_px4s(main, sub):
 
 
 def test_the_requests_name_the_modes_the_mock_flies_as_asked():
-    """What the link asks for (vehicle.modes.REQUEST) decodes, in the mock's own table, to
-    the behaviour wanted: the two tables agree where they meet."""
-    copter = {mock.CopterMode(n).name for n in ours.REQUEST[ours.Autopilot.ARDUPILOT].values()}
+    """What the link asks for (each profile's ``requests``) decodes, in the mock's own
+    table, to the behaviour wanted: the two tables agree where they meet."""
+    copter = {mock.CopterMode(n).name for n in ardupilot.PROFILE.requests.values()}
     assert copter == {"GUIDED", "BRAKE", "LAND", "RTL"}
-    px4 = set()
-    for n in ours.REQUEST[ours.Autopilot.PX4].values():
+    asked = set()
+    for n in px4.PROFILE.requests.values():
         main, sub = mock.Px4MainMode((n >> 16) & 0xFF), (n >> 24) & 0xFF
-        px4.add(main.name + (f".{mock.Px4SubMode(sub).name}" if sub else ""))
-    assert px4 == {"OFFBOARD", "AUTO.LOITER", "AUTO.LAND", "AUTO.RTL"}
+        asked.add(main.name + (f".{mock.Px4SubMode(sub).name}" if sub else ""))
+    assert asked == {"OFFBOARD", "AUTO.LOITER", "AUTO.LAND", "AUTO.RTL"}

@@ -30,7 +30,6 @@ from swarmctl.gossip.messages import NOT_IN_NETWORK, Flag, NodeState, Role, in_n
 CONFIG = load_config("configs/live.yaml")
 PARAMS = CONFIG.vf_params()
 BOX = CONFIG.field_box()
-R_COMM = CONFIG.uav.comm_range_m
 S_MAX = PARAMS.s_max
 
 
@@ -86,7 +85,7 @@ def reference_step(own, heard, root, t, params=PARAMS, cohesion_bound=math.nan):
     root_centre = root.centre if root.centre is not None else own.centre
     role = OwnRole(own.is_root, root_centre, root.target, cohesion_bound=cohesion_bound)
     heard_rows = Heard(ids, pos, centre, channel, cohesion, alive)
-    return node_step(heard_rows, role, t, params, BOX, R_COMM)
+    return node_step(heard_rows, role, t, params, BOX)
 
 
 CORNER = ME._replace(pos=(15.0, 590.0), centre=(20.0, 580.0))  # alone, at the fence
@@ -103,7 +102,7 @@ CORNER = ME._replace(pos=(15.0, 590.0), centre=(20.0, 580.0))  # alone, at the f
     ],
 )
 def test_force_update_is_the_cores_node_step(own, root, t, counted):
-    upd = force_update(own, HEARD, root, t, PARAMS, BOX, R_COMM)
+    upd = force_update(own, HEARD, root, t, PARAMS, BOX)
     ref = reference_step(own, HEARD, root, t)
     assert upd.centre == (ref.centre[0], ref.centre[1])  # bit for bit
     v_ref = ((ref.pos[0] - own.pos[0]) / PARAMS.dt, (ref.pos[1] - own.pos[1]) / PARAMS.dt)
@@ -124,10 +123,10 @@ def test_force_update_is_the_cores_node_step(own, root, t, counted):
 def test_a_member_pulls_with_the_gathering_bound_while_its_root_relocates():
     params = PARAMS._replace(eta_s=0.3, eta_s_gather=5.0)
     centre = (280.0, 290.0)
-    holding = force_update(ME, HEARD, RootView(centre, None), 50.0, params, BOX, R_COMM)
-    arrived = force_update(ME, HEARD, RootView(centre, centre), 50.0, params, BOX, R_COMM)
+    holding = force_update(ME, HEARD, RootView(centre, None), 50.0, params, BOX)
+    arrived = force_update(ME, HEARD, RootView(centre, centre), 50.0, params, BOX)
     away = RootView(centre, (400.0, 290.0))
-    moving = force_update(ME, HEARD, away, 50.0, params, BOX, R_COMM)
+    moving = force_update(ME, HEARD, away, 50.0, params, BOX)
     assert arrived == holding  # a reached target gathers nobody
     ratio = math.hypot(*moving.f_cohesion) / math.hypot(*holding.f_cohesion)
     assert ratio == pytest.approx(5.0 / 0.3)  # the same terms, each at the other bound
@@ -139,21 +138,21 @@ def test_the_neighbour_count_is_the_rows_the_step_used():
     """A second state of an id already heard and a state with a NaN centre are not used
     by node_step; the count reported in the trace says so too (it used to count them)."""
     root = RootView((280.0, 290.0), None)
-    clean = force_update(ME, HEARD, root, 1234.0, PARAMS, BOX, R_COMM)
+    clean = force_update(ME, HEARD, root, 1234.0, PARAMS, BOX)
     again = state(1, (301.0, 299.0), (303.0, 297.0), cohesion=39.0)  # id 1 heard twice
     junk = [again, state(40, (305.0, 301.0), (math.nan, 300.0))]
-    dirty = force_update(ME, [*HEARD, *junk], root, 1234.0, PARAMS, BOX, R_COMM)
+    dirty = force_update(ME, [*HEARD, *junk], root, 1234.0, PARAMS, BOX)
     assert dirty == clean and clean.neighbours == 3
 
 
 def test_a_monitor_that_has_not_heard_its_root_stays_put():
-    upd = force_update(ME, HEARD, RootView(None, None), 50.0, PARAMS, BOX, R_COMM)
+    upd = force_update(ME, HEARD, RootView(None, None), 50.0, PARAMS, BOX)
     assert upd.velocity == (0.0, 0.0)
     assert upd.centre == ME.centre
     assert upd.neighbours == 0
     # a root never waits for a beacon: it is its own root
     root = ME._replace(is_root=True)
-    moving = force_update(root, HEARD, RootView(root.centre, None), 50.0, PARAMS, BOX, R_COMM)
+    moving = force_update(root, HEARD, RootView(root.centre, None), 50.0, PARAMS, BOX)
     assert moving.velocity != (0.0, 0.0)
 
 
@@ -163,12 +162,12 @@ def test_neighbours_out_of_the_network_exert_no_force(flag):
     members = [s for s in HEARD if s.id in (1, 2)]
     # a member right next to my centre: it would push hard if it counted
     close = state(11, (304.0, 300.0), (306.0, 299.0), cohesion=39.5)
-    without = force_update(ME, members, root, 500.0, PARAMS, BOX, R_COMM)
-    counted = force_update(ME, [*members, close], root, 500.0, PARAMS, BOX, R_COMM)
+    without = force_update(ME, members, root, 500.0, PARAMS, BOX)
+    counted = force_update(ME, [*members, close], root, 500.0, PARAMS, BOX)
     assert counted.f_formation != without.f_formation  # the comparison can tell
     flagged = close.__class__(**{**_fields(close), "flags": int(flag)})
     assert not in_network(flagged)
-    ignored = force_update(ME, [*members, flagged], root, 500.0, PARAMS, BOX, R_COMM)
+    ignored = force_update(ME, [*members, flagged], root, 500.0, PARAMS, BOX)
     assert ignored == without
 
 
@@ -317,7 +316,7 @@ def test_the_orbit_reference_is_the_path_the_simulator_flies():
     pos = orbit_reference(centre, (0.0, 0.0), 0.0, t0, PARAMS).point
     for k in range(1, 400):
         own = Own(0, 0, True, pos, centre)
-        upd = force_update(own, [], RootView(centre, None), t0 + k - 1, PARAMS, BOX, R_COMM)
+        upd = force_update(own, [], RootView(centre, None), t0 + k - 1, PARAMS, BOX)
         pos = (pos[0] + upd.velocity[0] * PARAMS.dt, pos[1] + upd.velocity[1] * PARAMS.dt)
         expected = orbit_reference(centre, (0.0, 0.0), 0.0, t0 + k, PARAMS).point
         assert math.dist(pos, expected) < 0.5, k

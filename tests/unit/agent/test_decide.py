@@ -90,8 +90,10 @@ class Drive:
         if streaming is None:  # the link streams while the vehicle is in GUIDED/OFFBOARD
             streaming = tel.mode is FlightMode.GUIDED and self.state.phase in core.VF_PHASES
         return self.feed(core.Sense(
-            self.now, self.mono, tel if fresh and healthy else None, tel, healthy, streaming,
-            network, root_known, root_lost, others, duplicate,
+            now=self.now, mono=self.mono, tel=tel if fresh and healthy else None, latest=tel,
+            link_healthy=healthy, streaming=streaming, heard_network=network,
+            root_known=root_known, root_lost=root_lost, others_in_channel=others,
+            duplicate_id=duplicate,
         ))  # fmt: skip
 
     def tick(self, seconds: float, **kw) -> list[core.Do]:
@@ -107,12 +109,13 @@ class Drive:
         running = self.state.running
         assert seq is not None or (running is not None and running.op is op), (op, running)
         return self.feed(core.OpDone(
-            seq if seq is not None else running.seq, op, self.now, self.mono, ok, reason,
-            cancelled, self.tel(),
+            seq=seq if seq is not None else running.seq, op=op, now=self.now, mono=self.mono,
+            ok=ok, reason=reason, cancelled=cancelled, latest=self.tel(),
         ))  # fmt: skip
 
     def command(self, action: Action, is_root: bool = False, **kw) -> list[core.Do]:
-        return self.feed(core.CommandIn(action, self.now, self.mono, is_root, 0, **kw))
+        return self.feed(core.CommandIn(action=action, now=self.now, mono=self.mono,
+                                        is_root=is_root, channel=0, **kw))  # fmt: skip
 
     # --- getting somewhere ----------------------------------------------------------------
     def connected(self, **vehicle) -> Drive:
@@ -649,6 +652,42 @@ def test_someone_elses_mode_is_a_pilot_in_every_phase(phase):
     d.vehicle = {"mode": FlightMode.MANUAL, "rc_link": True}
     d.tick(1.4)
     assert d.state.phase is Phase.PILOT
+
+
+# --- the force loop's turn --------------------------------------------------------------------
+def period(d: Drive, position: bool = True, on_ground: bool = False, older: int | None = None,
+           channel: int = 0) -> list[core.Do]:  # fmt: skip
+    return d.feed(core.Period(now=d.now, position_known=position, on_ground=on_ground,
+                              channel=channel, older=older))  # fmt: skip
+
+
+@pytest.mark.parametrize("phase", list(Phase))
+def test_only_a_drone_flying_the_vf_scheme_with_a_position_steps(phase):
+    d = Drive().reach(phase)
+    out = period(d)
+    assert out == ([core.Step(d.now)] if phase in core.VF_PHASES else [core.Idle()])
+    assert period(d, position=False) == [core.Idle()]
+    assert d.state.phase is phase  # a period changes no phase
+
+
+def test_on_the_ground_its_lattice_is_forgotten():
+    d = Drive().reach(Phase.ON_GROUND)
+    assert period(d, on_ground=True) == [core.ForgetLattice(), core.Idle()]
+
+
+def test_an_older_network_met_while_flying_is_joined_before_the_step():
+    d = Drive().reach(Phase.MONITORING)
+    out = period(d, older=7, channel=2)
+    assert out[1:] == [core.TakeChannel(7), core.Step(d.now)]
+    assert out[0] == core.Log("met an older network: joining it", {"channel": 7, "left": 2})
+    holding = Drive().reach(Phase.HOLDING)
+    assert period(holding, older=7) == [core.Idle()]  # not while it is not flying the scheme
+
+
+def test_joining_on_contact_can_be_left_to_the_operator():
+    d = Drive().reach(Phase.MONITORING)
+    d.rules = core.Rules(ME, msgspec.structs.replace(SETTINGS, join_on_contact=False), 5)
+    assert period(d, older=7) == [core.Step(d.now)]
 
 
 def test_the_transition_table_is_what_decide_does():

@@ -24,6 +24,7 @@ from swarmctl.core.params import VFParams
 P = VFParams(
     r_circle=40.0,
     rho=190.0,
+    r_comm=200.0,
     eta_a=0.1,
     eta_r=0.5,
     eta_s=3.0,

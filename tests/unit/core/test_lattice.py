@@ -158,7 +158,7 @@ def test_node_step_equals_the_simulator_row_in_coverage_mode(paper, params, at_s
                       cohesion[rows], s.alive[rows])  # fmt: skip
         # the simulator's networks began to form at t = 0: that is the age a root announces
         own = OwnRole(bool(s.is_root[i]), root_centre[i], root_target[i], lattice_age=sim.t)
-        mine = node_step(heard, own, sim.t, params, paper.field_box(), paper.uav.comm_range_m)
+        mine = node_step(heard, own, sim.t, params, paper.field_box())
         assert np.array_equal(mine.pos, expected.pos[i]), i
         assert np.array_equal(mine.centre, expected.centre[i]), i
         moved += bool(np.linalg.norm(mine.f_formation) > 1e-6)
@@ -174,9 +174,9 @@ def test_a_drone_takes_the_age_of_its_network_from_its_root_not_from_the_clock(l
     centres = np.array([(mid[0] + 20.0, mid[1]), mid])
     heard = Heard(np.array([1, 0]), centres.copy(), centres, np.zeros(2, dtype=np.int64),
                   np.array([39.0, 40.0]), np.ones(2, bool))  # fmt: skip
-    wall_clock, r_comm = 1.8e9, live_coverage.uav.comm_range_m
+    wall_clock = 1.8e9
     young, old = (
-        node_step(heard, OwnRole(False, mid, None, age), wall_clock, params, box, r_comm)
+        node_step(heard, OwnRole(False, mid, None, age), wall_clock, params, box)
         for age in (0.0, math.inf)
     )
     assert is_opening(params, 0.0) and not is_opening(params, math.inf)
@@ -197,13 +197,12 @@ def test_a_neighbour_with_an_absurd_centre_claims_no_site(live_coverage, far):
     centres = pos.copy()
     ids, channel = np.array([1, 0, 2]), np.zeros(3, dtype=np.int64)
     cohesion, alive = np.array([39.0, 40.0, 39.0]), np.ones(3, bool)
-    r_comm = live_coverage.uav.comm_range_m
     for age in (0.0, math.inf):
         own = OwnRole(False, mid, None, age)
         clean = node_step(Heard(ids[:2], pos[:2], centres[:2], channel[:2], cohesion[:2],
-                                alive[:2]), own, 100.0, params, box, r_comm)  # fmt: skip
+                                alive[:2]), own, 100.0, params, box)  # fmt: skip
         centres[2] = (far, far)
         odd = node_step(Heard(ids, pos, centres, channel, cohesion, alive), own, 100.0,
-                        params, box, r_comm)  # fmt: skip
+                        params, box)  # fmt: skip
         centres[2] = pos[2]
         assert np.array_equal(odd.centre, clean.centre) and np.isfinite(odd.pos).all()

@@ -50,7 +50,7 @@ def test_node_step_equals_batch_row(paper, mid_flight, locked):
         heard_rows = Heard(s.ids[rows], s.pos[rows], s.centre[rows], s.channel[rows],
                            cohesion[rows], s.alive[rows])  # fmt: skip
         role = OwnRole(bool(s.is_root[i]), root_centre[i], root_target[i], cohesion_bound=bound[i])
-        mine = node_step(heard_rows, role, t, params, paper.field_box(), paper.uav.comm_range_m)
+        mine = node_step(heard_rows, role, t, params, paper.field_box())
         for field in batch._fields:
             assert np.array_equal(getattr(mine, field), getattr(batch, field)[i]), (i, field)
         assert mine.cohesion == cohesion[i] and mine.neighbours == degree[i], i
@@ -85,7 +85,7 @@ def test_untrustworthy_rows_change_nothing(paper, mid_flight):
 
     def step(rows, pos, centre, coh, alive):
         heard = Heard(s.ids[rows], pos, centre, s.channel[rows], coh, alive)
-        return node_step(heard, role, t, params, paper.field_box(), paper.uav.comm_range_m)
+        return node_step(heard, role, t, params, paper.field_box())
 
     ref = step(clean, s.pos[clean], s.centre[clean], cohesion[clean], s.alive[clean])
     neighbour = int(idx_of_neighbour(s, i, paper.uav.comm_range_m))

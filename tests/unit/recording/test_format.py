@@ -11,7 +11,6 @@ import msgspec
 import pytest
 
 from swarmctl.config import load_config
-from swarmctl.recording import format as rec_mod
 from swarmctl.gossip.messages import (
     Ack,
     Action,
@@ -27,6 +26,7 @@ from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey
 from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport
+from swarmctl.recording import format as rec_mod
 from swarmctl.recording.format import Header, Recorder, header_for, read_recording
 
 FIELD = (0.0, 0.0, 600.0, 600.0)

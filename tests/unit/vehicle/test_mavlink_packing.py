@@ -7,10 +7,10 @@ import asyncio
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from swarmctl.vehicle import modes
+from swarmctl.vehicle.autopilots import ardupilot, px4
 from swarmctl.vehicle.mavlink_commands import CommandSender, Waiters
 from swarmctl.vehicle.pymavlink_link import COMPONENT, VELOCITY_ONLY
-from swarmctl.vehicle.types import Autopilot, CommandDenied, CommandTimeout, FlightMode, LinkLost
+from swarmctl.vehicle.types import CommandDenied, CommandTimeout, FlightMode, LinkLost
 
 
 def test_velocity_only_type_mask_and_our_component():
@@ -19,8 +19,8 @@ def test_velocity_only_type_mask_and_our_component():
 
 
 def test_px4_custom_mode_packing_and_decoding():
-    assert modes.px4_custom_mode(6) == 0x0006_0000  # OFFBOARD
-    assert modes.px4_custom_mode(4, 3) == 0x0304_0000  # AUTO.LOITER
+    assert px4.px4_custom_mode(6) == 0x0006_0000  # OFFBOARD
+    assert px4.px4_custom_mode(4, 3) == 0x0304_0000  # AUTO.LOITER
     table = {
         0x0006_0000: FlightMode.GUIDED,
         0x0304_0000: FlightMode.HOLD,
@@ -31,8 +31,8 @@ def test_px4_custom_mode_packing_and_decoding():
         0x0099_0000: FlightMode.OTHER,
     }
     for custom, mode in table.items():
-        assert modes.decode(Autopilot.PX4, custom) is mode
-    assert modes.set_mode_params(Autopilot.PX4, 0x0304_0000) == (1.0, 4.0, 3.0)
+        assert px4.PROFILE.decode_mode(custom) is mode
+    assert px4.PROFILE.set_mode_params(0x0304_0000) == (1.0, 4.0, 3.0)
 
 
 def test_arducopter_mode_numbers():
@@ -47,9 +47,9 @@ def test_arducopter_mode_numbers():
         99: FlightMode.OTHER,
     }
     for custom, mode in table.items():
-        assert modes.decode(Autopilot.ARDUPILOT, custom) is mode
-    assert modes.REQUEST[Autopilot.ARDUPILOT][FlightMode.HOLD] == 17  # BRAKE
-    assert modes.set_mode_params(Autopilot.ARDUPILOT, 4) == (1.0, 4.0, 0.0)
+        assert ardupilot.PROFILE.decode_mode(custom) is mode
+    assert ardupilot.PROFILE.request(FlightMode.HOLD) == 17  # BRAKE
+    assert ardupilot.PROFILE.set_mode_params(4) == (1.0, 4.0, 0.0)
 
 
 def ack(command, result, target_system=1, target_component=191):
