@@ -6,7 +6,7 @@ and regional events (mean and 95% t-interval), the fraction of periods in which 
 network is connected (on drone positions), the paired difference vf-coverage minus
 rw-correlated with its 95% interval, and for the formations the time until 95% of the
 field lies within R_s of some drone's orbit (of a disc of R_s + R_circle round a centre;
-VirFID: of R_s round a drone). Prints markdown (BENCHMARKS.md and the README hold a copy).
+VirFID: of R_s round a drone). Prints markdown (BENCHMARKS.md and docs/paper.md hold a copy).
 
     python benchmarks/coverage.py [--seeds 20] [--config configs/paper.yaml]
 """

@@ -34,3 +34,22 @@ def live_coverage(live) -> Config:
     from swarmctl.demo.plan import coverage_config
 
     return coverage_config(live, 20)
+
+
+# The modules that fly fleets in real time (real autopilots, the demo, ten or more agents,
+# SITL's fixed ports): on 2 cores two of them at once starve each other's control loops,
+# so they share one xdist group and fly one after another on one worker, while the other
+# worker runs everything else. Every module is a group of its own otherwise: its tests
+# stay together, in order, with their module fixtures (pyproject: --dist loadgroup).
+FLIGHTS = frozenset({
+    "tests/sitl/test_px4.py", "tests/sitl/test_arducopter.py", "tests/e2e/test_demo.py",
+    "tests/integration/test_agents.py", "tests/integration/test_partitions.py",
+    "tests/integration/test_router_mesh.py", "tests/integration/test_launch_processes.py",
+    "tests/integration/test_agent_process.py",
+})  # fmt: skip
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        module = item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group("flights" if module in FLIGHTS else module))

@@ -87,7 +87,7 @@ def vf_motion(
     The drone adds u(F^C) Dist_C.
     With ``damped``, Dist_L never exceeds |F^L| / stiffness, the distance at which the
     linearised formation force would vanish: a step never jumps past the equilibrium, so
-    a stiff lattice does not chatter (README, deviations).
+    a stiff lattice does not chatter (docs/paper.md, "Deviations").
     """
     n_rows = f_circle.shape[0]
     half = 0.5 * p.s_max * p.dt

@@ -28,8 +28,8 @@ class VFParams(NamedTuple):
     dt: float  # dT_m, s
     relocate_speed: float  # root centre speed toward a relocation target, m/s
     phase_locked: bool  # circle phase from the shared clock (True) or own angle (False)
-    damped: bool  # cap Dist_L at the linearised distance to equilibrium (README)
-    follow_root: bool  # monitors' centres also take their root's relocation step (README)
+    damped: bool  # cap Dist_L at the linearised distance to equilibrium (docs/paper.md)
+    follow_root: bool  # monitors' centres also take their root's relocation step (ditto)
     local_share: float = 0.5  # share of S_max dT_m the local step may take (eq. 10: half)
     square: bool = False  # formation: False the paper's eq. (4) (hex), True the square
     # lattice of coverage mode (SPEC 11), axes along the swarm frame's x and y

@@ -52,8 +52,8 @@ def test_a_takeoff_refused_past_its_deadline_answers_the_reason():
 
 
 def test_auto_takeoff_takes_off_once_the_vehicle_arms_however_long_it_takes():
-    """The README's auto_takeoff against an autopilot that refuses every arm for longer
-    than one takeoff's arm deadline: the agent keeps trying until it flies."""
+    """auto_takeoff (docs/real_drones.md, "Ready") against an autopilot that refuses every
+    arm for longer than one takeoff's arm deadline: the agent keeps trying until it flies."""
     config = config_with(
         agent__auto_takeoff=True, agent__reconnect_s=0.2, agent__arm_timeout_s=0.5
     )

@@ -21,19 +21,13 @@ from swarmctl.core.network import (
 
 
 def brute_force(pos, key, alive, ids, radius, n_rows):
-    out = []
-    for i in range(n_rows):
-        nb = [
-            j
-            for j in range(len(pos))
-            if j != i
-            and alive[i]
-            and alive[j]
-            and key[i] == key[j]
-            and np.sum((pos[i] - pos[j]) ** 2) <= radius * radius
-        ]
-        out.append(sorted(nb, key=lambda j: ids[j]))
-    return out
+    """Every pair compared: same key, both alive, within ``radius``; lists in id order."""
+    pos, key, alive = np.asarray(pos), np.asarray(key), np.asarray(alive, dtype=bool)
+    d2 = np.sum((pos[:n_rows, None, :] - pos[None, :, :]) ** 2, axis=2)
+    near = (d2 <= radius * radius) & (key[:n_rows, None] == key[None, :])
+    near &= alive[:n_rows, None] & alive[None, :]
+    near[np.arange(n_rows), np.arange(n_rows)] = False
+    return [sorted(np.flatnonzero(row).tolist(), key=lambda j: ids[j]) for row in near]
 
 
 @settings(max_examples=80, deadline=None)

@@ -3,8 +3,9 @@
 Each stub is a real GossipNode serving commands with a scripted handler (answer ok,
 refuse, or never answer, per action and per call) and publishing hand-made NodeStates;
 the ground station is a node_id=None GossipNode wrapped in GroundStation. The ground
-station's command deadline is 0.3 s so that silent drones cost 0.6 s (one retry); the
-stubs' own handler deadline is long, so a silent stub really stays silent.
+station's command deadline is 0.3 s (a silent drone costs 0.6 s of loop time: one
+retry); the stubs' own handler deadline is long, so a silent stub really stays silent.
+The loop runs on a virtual clock (tests/virtual_time.py): no wait takes real time.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from swarmctl.gossip.messages import Ack, Action, Command, Flag, NodeState, Role
 from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport
+from tests import virtual_time
 
 pytestmark = pytest.mark.timeout(30)
 KEY = FleetKey(b"s" * 32)
@@ -148,7 +150,7 @@ def run(drones: dict[int, Drone], body: Callable[[Fleet], object]) -> None:
         async with fleet_of(drones) as fleet:
             await body(fleet)
 
-    asyncio.run(main())
+    virtual_time.run(main())
 
 
 # --- split ---------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ from swarmctl.gossip.node import GossipNode, NoAnswer
 from swarmctl.gossip.security import FleetKey, Signer
 from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport
+from tests import virtual_time
 
 KEY = FleetKey(b"f" * 32)
 SETTINGS = GossipSettings(fleet="faulty")
@@ -37,14 +38,14 @@ async def deliveries(faults: GossipFaults, payloads: list[bytes], node: int = 3,
 
 def test_losses_are_the_share_asked_for_and_the_same_with_the_same_seed():
     payloads = [bytes([i % 256, i // 256]) for i in range(2000)]
-    a = asyncio.run(deliveries(GossipFaults(loss=0.3), payloads))
-    b = asyncio.run(deliveries(GossipFaults(loss=0.3), payloads))
-    other_drone = asyncio.run(deliveries(GossipFaults(loss=0.3), payloads, node=4))
+    a = virtual_time.run(deliveries(GossipFaults(loss=0.3), payloads))
+    b = virtual_time.run(deliveries(GossipFaults(loss=0.3), payloads))
+    other_drone = virtual_time.run(deliveries(GossipFaults(loss=0.3), payloads, node=4))
     assert a == b  # seeded: the same drone loses the same messages
     assert a != other_drone  # each drone's radio on its own
     assert 0.27 <= 1 - len(a) / len(payloads) <= 0.33
     faults = GossipFaults(loss=0.0)
-    assert asyncio.run(deliveries(faults, payloads)) == payloads and not faults.counters
+    assert virtual_time.run(deliveries(faults, payloads)) == payloads and not faults.counters
 
 
 def test_a_cut_sees_the_receiver_and_the_message_inside_its_signature():
@@ -57,7 +58,7 @@ def test_a_cut_sees_the_receiver_and_the_message_inside_its_signature():
         return isinstance(msg, NodeState) and msg.pos[0] > 100.0
 
     faults = GossipFaults(cut=cut)
-    got = asyncio.run(deliveries(faults, [east, west, b"junk"]))
+    got = virtual_time.run(deliveries(faults, [east, west, b"junk"]))
     assert got == [west, b"junk"]  # junk is the gossip's to refuse, not the cut's
     assert seen == [(3, "t/x", 1), (3, "t/x", 2), (3, "t/x", None)]
     assert faults.counters == {"cut": 1}
@@ -119,4 +120,4 @@ def test_a_lost_command_is_not_answered_and_the_sender_times_out():
         await ground.close()
         await drone.close()
 
-    asyncio.run(main())
+    virtual_time.run(main())

@@ -109,5 +109,5 @@ def test_coverage_merge_makes_one_lattice_again(story, paper):
         assert conn[first:, w].mean() >= 0.8, (w, conn[first:, w].mean())  # 0.84-0.93 seen
         assert np.median(nearest(sim.swarm.centre[rows])) == pytest.approx(rho, abs=0.5)
     # merged drones hop into the block's free sites; an axis hop at 0.995 R_comm leaves
-    # the hopping drone out of range for a few seconds (README), then it is one network
+    # the hopping drone out of range for a few seconds (docs/coverage.md), then it is one network
     assert conn[-100:].all()

@@ -3,7 +3,7 @@
 Comparisons are paired by seed (all algorithms of one seed see the same deployment and the
 same events), and a claim holds when the 95% interval of the mean paired difference lies
 above zero. Where the honest numbers disagree with the paper (VF vs VirFID on mobile
-events) the README reports them; no test is bent toward the claim.
+events) docs/paper.md reports them; no test is bent toward the claim.
 """
 
 from __future__ import annotations

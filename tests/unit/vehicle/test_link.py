@@ -11,6 +11,7 @@ from swarmctl.geo import Enu, GeoOrigin
 from swarmctl.vehicle.link import SCHEMES, Broadcast, SetpointGuard, open_link
 from swarmctl.vehicle.settings import LinkSettings
 from swarmctl.vehicle.types import CommandDenied, FlightMode, NoHeartbeat
+from tests import virtual_time
 
 SETTINGS = LinkSettings(origin=GeoOrigin(47.4, 8.5, 488.0), max_speed_m_s=15.0, max_climb_m_s=3.0)
 
@@ -83,7 +84,7 @@ def test_broadcast_keeps_the_newest_for_slow_readers_and_ends_on_close():
         await asyncio.wait_for(task, 1.0)
         return got
 
-    assert asyncio.run(main()) == [4]  # depth 2: 4 and the end marker fit
+    assert virtual_time.run(main()) == [4]  # depth 2: 4 and the end marker fit
 
 
 def test_registry_names_every_scheme_and_refuses_unknown_ones():
@@ -121,7 +122,7 @@ def test_fake_vehicle_flies_the_guarded_setpoint():
             await link.disarm()
         await link.close()
 
-    asyncio.run(main())
+    virtual_time.run(main())
 
 
 def test_fake_vehicle_can_refuse_and_stay_silent():
@@ -135,4 +136,4 @@ def test_fake_vehicle_can_refuse_and_stay_silent():
         with pytest.raises(NoHeartbeat):
             await silent.connect(0.05)
 
-    asyncio.run(main())
+    virtual_time.run(main())

@@ -11,6 +11,7 @@ from swarmctl.vehicle.autopilots import ardupilot, px4
 from swarmctl.vehicle.mavlink_commands import CommandSender, Waiters
 from swarmctl.vehicle.pymavlink_link import COMPONENT, VELOCITY_ONLY
 from swarmctl.vehicle.types import CommandDenied, CommandTimeout, FlightMode, LinkLost
+from tests import virtual_time
 
 
 def test_velocity_only_type_mask_and_our_component():
@@ -75,7 +76,7 @@ def test_command_sender_takes_only_acks_for_us_and_retries():
         with pytest.raises(CommandDenied, match="COMPONENT_ARM_DISARM refused: DENIED"):
             await run
 
-    asyncio.run(main())
+    virtual_time.run(main())
 
 
 def test_command_sender_deadline_and_close():
@@ -98,4 +99,4 @@ def test_command_sender_deadline_and_close():
         with pytest.raises(LinkLost):
             await wait
 
-    asyncio.run(main())
+    virtual_time.run(main())
