@@ -3,13 +3,14 @@ cohesion, VF velocity, the period's orbit) and what the safety loop last sent.
 
 The arithmetic is ``control``'s (pure); this object only remembers between the loops:
 the force loop calls ``step`` every dT_m, the safety loop ``command`` at 10 Hz with the
-newest position. No I/O and no clock of its own: times come in.
+newest position. No I/O; the shared clock's time comes in with each call, and durations
+run on the monotonic clock it is given (the one the link stamps telemetry with).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 from swarmctl.agent.control import (
@@ -59,9 +60,10 @@ class Controller:
         box: FieldBox,
         settings: AgentSettings,
         max_climb_m_s: float,
+        mono: Callable[[], float],
     ) -> None:
         self.node_id, self.params, self.box = node_id, params, box
-        self.settings, self.max_climb_m_s = settings, max_climb_m_s
+        self.settings, self.max_climb_m_s, self._mono = settings, max_climb_m_s, mono
         self.centre: Vec2 | None = None  # its circle centre (None until it first flies)
         self.cohesion = 0.0  # C(i), as it announces it
         self.update: ForceUpdate | None = None  # the last force update
@@ -80,16 +82,14 @@ class Controller:
         """No VF step this period (not flying it, no position): no VF velocity."""
         self.velocity = (0.0, 0.0)
 
-    def step(
-        self, own: Own, heard: Sequence[NodeState], root: RootView, now: float, mono: float
-    ) -> ForceUpdate:
+    def step(self, own: Own, heard: Sequence[NodeState], root: RootView, now: float) -> ForceUpdate:
         """One force update (``control.force_update``, the simulator's step), remembered:
         the new centre and cohesion, the VF velocity, and the period's orbit to track
         (locked phase, circling; an opening net does not circle)."""
         p = self.params
         upd = force_update(own, heard, root, now, p, self.box)
         self.centre, self.cohesion, self.update = upd.centre, upd.cohesion, upd
-        self.velocity, self.updated_at = upd.velocity, mono
+        self.velocity, self.updated_at = upd.velocity, self._mono()
         circling = p.r_circle > 0 and not is_opening(p, root.lattice_age)
         if p.phase_locked and circling and self.settings.orbit_gain > 0:
             drift = ((upd.centre[0] - own.centre[0]) / p.dt, (upd.centre[1] - own.centre[1]) / p.dt)
@@ -99,17 +99,12 @@ class Controller:
         return upd
 
     def command(
-        self,
-        tel: Telemetry,
-        heard: Sequence[NodeState],
-        now: float,
-        mono: float,
-        monitoring: bool,
+        self, tel: Telemetry, heard: Sequence[NodeState], now: float, monitoring: bool
     ) -> Command:
         """The setpoint from the newest position: the VF velocity (as orbit tracking,
         while monitoring) plus separation, fenced, clamped to S_max, and the climb toward
         the altitude layer. A VF velocity older than 1.5 periods is not flown: stop."""
-        s, p = self.settings, self.params
+        s, p, mono = self.settings, self.params, self._mono()
         pos = (tel.position.east_m, tel.position.north_m)
         vf: Vec2 = (0.0, 0.0)
         accel: Enu | None = None

@@ -27,8 +27,8 @@ class Refused(Exception):
 
 
 class Agent(Protocol):
-    """What the scripts use of the agent's shell (runtime.Agent): its link, settings,
-    clock and log; nothing of its state."""
+    """What the operations use of the agent's shell (runtime.Agent): its link, settings,
+    clocks, log and error count, and its phase for an answer's text."""
 
     node_id: int
     link: VehicleLink

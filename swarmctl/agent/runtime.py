@@ -63,7 +63,7 @@ class Agent:
         self.membership = Membership.start(node_id, config.uav.root_id, clock())
         self.membership.anchored = params.square
         self.controller = Controller(
-            node_id, params, config.field_box(), self.settings, config.link.max_climb_m_s
+            node_id, params, config.field_box(), self.settings, config.link.max_climb_m_s, mono
         )
         self.operations = Operations(self, self.apply)
         self.log = NodeLog(_log, node_id, mono, LOG_EVERY_S)
@@ -187,8 +187,8 @@ class Agent:
         now, m, ctl = self._clock(), self.membership, self.controller
         heard = self.hear(now)
         tel = self.telemetry()
-        older = None
-        if tel is not None:
+        older = None  # asked only where decide would take it: flying the scheme, joining on
+        if tel is not None and self.phase in VF_PHASES and self.settings.join_on_contact:
             pos = (tel.position.east_m, tel.position.north_m)
             older = m.joins_on_contact(
                 pos, ctl.centre or pos, heard, self._beacon_of, ctl.params.r_comm
@@ -214,8 +214,8 @@ class Agent:
         root = (RootView(centre, m.target, age) if m.is_root
                 else RootView(m.root_centre, m.root_target, age))  # fmt: skip
         own = Own(id=self.node_id, channel=m.channel, is_root=m.is_root, pos=pos, centre=centre)
-        upd = ctl.step(own, heard, root, now, self._mono())
-        if m.is_root and not square:  # coverage mode: its block stays anchored there
+        upd = ctl.step(own, heard, root, now)
+        if m.is_root and not square:  # on its target it holds (a coverage block stays anchored)
             m.reached(upd.centre)
         self.stats.updates += 1
         self.safety_tick()
@@ -236,9 +236,7 @@ class Agent:
             self.link.set_velocity_enu(0.0, 0.0, 0.0)
             return
         monitoring = self.phase is Phase.MONITORING
-        command = self.controller.command(
-            tel, self.gossip.neighbours(), self._clock(), self._mono(), monitoring
-        )
+        command = self.controller.command(tel, self.gossip.neighbours(), self._clock(), monitoring)
         self.link.set_velocity_enu(*command)
 
     # --- publishing --------------------------------------------------------------------

@@ -77,12 +77,6 @@ def _fly(
     if config.uav.root_id >= config.fleet.size:
         raise UserError(f"uav.root_id {config.uav.root_id}: must be below fleet.size")
     zenoh = ZenohOptions(zenoh_file, mode, tuple(connect), tuple(listen))
-    if processes > 1 and (fixed := zenoh.fixed_listen()):
-        where = "--listen" if listen else f"--zenoh {zenoh_file}"
-        raise UserError(
-            f"{where}: the sessions of {processes} processes cannot all listen on "
-            f"{fixed[0]}; use --processes 1"
-        )
     setup_logging(as_json=log_json)
     try:
         fly(config, ids, vehicles, zenoh, processes, log_json)
@@ -154,6 +148,16 @@ def launch(
         raise UserError(f"--vehicle-template {vehicle_template!r}: {err}") from None
     if count > 1 and len(set(vehicles)) < count:
         raise UserError(f"--vehicle-template {vehicle_template!r}: gives one vehicle for all")
+    if processes > 1:
+        from swarmctl.gossip.session import ZenohOptions
+
+        zenoh = ZenohOptions(zenoh_file, mode, tuple(connect), tuple(listen))
+        if fixed := zenoh.fixed_listen():
+            where = "--listen" if listen else f"--zenoh {zenoh_file}"
+            raise UserError(
+                f"{where}: the sessions of {processes} processes cannot all listen on "
+                f"{fixed[0]}; use --processes 1"
+            )
     _fly(
         config_path, overrides, ids, vehicles, zenoh_file, connect, listen, mode, log_json,
         processes,

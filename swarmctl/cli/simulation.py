@@ -89,6 +89,8 @@ def simulate(
             config, algorithm, EventModel(events_model), seed_list, record, config_path
         )
     except ValueError as err:  # the --record file appeared since check_new looked
+        if record is None:
+            raise
         raise UserError(f"--record {err}") from None
     if plot is not None:
         from swarmctl.sim.plot import plot_run
@@ -209,7 +211,6 @@ def sweep(
     (mean and 95% interval per point) and <study>.png (the metric against each sweep's
     key). An interrupted study keeps what it finished: run it again with --resume.
     """
-    from swarmctl.sim.plot import plot_study
     from swarmctl.sim.study import StudyError, load_study
     from swarmctl.sim.sweep import RUNS, SUMMARY
 
@@ -219,6 +220,8 @@ def sweep(
         raise UserError(str(err)) from None
     out_dir = out_dir or Path("sweeps") / study.name
     ((study, summary),) = _run_studies([study], [out_dir], workers, cluster, resume=resume)
+    from swarmctl.sim.plot import plot_study  # matplotlib: once the study has run
+
     plot = out_dir / f"{study.name}.png"
     try:
         plot_study(study, summary, plot)

@@ -109,6 +109,8 @@ class GossipHub:
         """``node`` left; with the last one the hub closes its transport."""
         if self._nodes.get(node.node_id) is node:
             del self._nodes[node.node_id]
+            if node.node_id is not None:
+                self.duplicates.discard(node.node_id)
         if not self._nodes:
             await self.close()
 

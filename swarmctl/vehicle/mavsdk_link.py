@@ -375,7 +375,7 @@ class MavsdkLink:
     def _stranded_in_offboard(self) -> bool:
         """PX4 after a landing: disarmed, back in OFFBOARD, no setpoint stream of ours."""
         s = self._state
-        return s.armed_heard and PX4.stranded(s.armed, s.mode, self._stream.active)
+        return s.armed_heard and PX4.stranded(s.armed, s.mode, streaming=False)  # as ever here
 
     async def _leave_stale_offboard(self) -> None:
         _, action, _ = self._plugins("hold")

@@ -281,7 +281,9 @@ class PymavlinkLink:
         if "HOME_POSITION" not in self._msgs:
             missing.append("home position")
         if not self.position_estimate:
-            missing.append("position estimate (EKF not using GPS yet)")
+            ekf = self._msgs.get("EKF_STATUS_REPORT")
+            seen = f"flags {ekf.flags:#06x}" if ekf else "no EKF_STATUS_REPORT heard"
+            missing.append(f"position estimate (EKF not using GPS yet: {seen})")
         if self._stranded_in_offboard():
             missing.append("a mode to arm in (OFFBOARD without setpoints after a landing)")
         status = self._msgs.get("SYS_STATUS")

@@ -18,12 +18,16 @@ BOX = CONFIG.field_box()
 MID = ((BOX.x_min + BOX.x_max) / 2, (BOX.y_min + BOX.y_max) / 2)
 
 
+MONO = [50.0]  # the monotonic clock the controllers run on
+
+
 def controller(params=None, orbit_gain: float | None = None) -> Controller:
     settings = CONFIG.agent
     if orbit_gain is not None:
         settings = msgspec.structs.replace(settings, orbit_gain=orbit_gain)
     params = params or CONFIG.flown_params()
-    return Controller(0, params, BOX, settings, CONFIG.link.max_climb_m_s)
+    MONO[0] = 50.0
+    return Controller(0, params, BOX, settings, CONFIG.link.max_climb_m_s, lambda: MONO[0])
 
 
 def telemetry(mono: float, pos=MID, alt: float = 20.0) -> Telemetry:
@@ -41,7 +45,7 @@ ROOT = Own(id=0, channel=0, is_root=True, pos=MID, centre=MID)
 def test_a_force_update_is_remembered_for_the_safety_loop():
     c = controller()
     assert c.centre is None and c.update is None
-    upd = c.step(ROOT, [], RootView(MID, None), now=1000.0, mono=50.0)
+    upd = c.step(ROOT, [], RootView(MID, None), now=1000.0)
     assert c.centre == upd.centre and c.cohesion == upd.cohesion == CONFIG.vf.c_max
     assert c.velocity == upd.velocity and math.hypot(*c.velocity) > 1.0  # a root circles
     assert c.updated_at == 50.0 and c.orbit is not None and c.orbit.since == 1000.0
@@ -51,32 +55,34 @@ def test_a_force_update_is_remembered_for_the_safety_loop():
 
 def test_without_orbit_tracking_the_vf_velocity_itself_is_flown():
     free = controller(CONFIG.flown_params()._replace(phase_locked=False))
-    free.step(ROOT, [], RootView(MID, None), now=1000.0, mono=50.0)
+    free.step(ROOT, [], RootView(MID, None), now=1000.0)
     untracked = controller(orbit_gain=0.0)
-    untracked.step(ROOT, [], RootView(MID, None), now=1000.0, mono=50.0)
+    untracked.step(ROOT, [], RootView(MID, None), now=1000.0)
     assert free.orbit is None and untracked.orbit is None
-    command = untracked.command(telemetry(50.0), [], now=1000.0, mono=50.0, monitoring=True)
+    command = untracked.command(telemetry(50.0), [], now=1000.0, monitoring=True)
     assert (command.east, command.north) == untracked.velocity and command.accel is None
 
 
 def test_a_vf_velocity_older_than_one_and_a_half_periods_is_not_flown():
     c = controller()
-    c.step(ROOT, [], RootView(MID, None), now=1000.0, mono=50.0)
+    c.step(ROOT, [], RootView(MID, None), now=1000.0)
     dt = c.params.dt
-    fresh = c.command(telemetry(50.0 + dt), [], now=1000.0 + dt, mono=50.0 + dt, monitoring=True)
+    MONO[0] = 50.0 + dt
+    fresh = c.command(telemetry(MONO[0]), [], now=1000.0 + dt, monitoring=True)
     assert math.hypot(fresh.east, fresh.north) > 1.0
-    late = 50.0 + 1.6 * dt
-    stale = c.command(telemetry(late), [], now=1000.0 + 1.6 * dt, mono=late, monitoring=True)
+    MONO[0] = 50.0 + 1.6 * dt
+    stale = c.command(telemetry(MONO[0]), [], now=1000.0 + 1.6 * dt, monitoring=True)
     assert (stale.east, stale.north, stale.accel) == (0.0, 0.0, None)
-    joining = c.command(telemetry(50.0), [], now=1000.0, mono=50.0, monitoring=False)
+    MONO[0] = 50.0
+    joining = c.command(telemetry(50.0), [], now=1000.0, monitoring=False)
     assert (joining.east, joining.north) == (0.0, 0.0)  # not monitoring: no VF velocity
     assert c.setpoint == (0.0, 0.0)
 
 
 def test_the_layer_is_held_and_the_trace_explains_the_update():
     c = controller()
-    c.step(ROOT, [], RootView(MID, None), now=1000.0, mono=50.0)
-    low = c.command(telemetry(50.0, alt=5.0), [], now=1000.0, mono=50.0, monitoring=True)
+    c.step(ROOT, [], RootView(MID, None), now=1000.0)
+    low = c.command(telemetry(50.0, alt=5.0), [], now=1000.0, monitoring=True)
     assert low.up == CONFIG.link.max_climb_m_s  # far below its layer: the fastest climb
     trace = c.trace(1000.0, "monitoring", late_s=0.01)
     assert trace.node == 0 and trace.v_vf == c.update.velocity and trace.late_s == 0.01

@@ -138,7 +138,7 @@ def test_the_cli_refuses_a_recording_it_cannot_write_before_running(
     def never(*args, **kwargs):
         raise AssertionError("the run started")
 
-    monkeypatch.setattr("swarmctl.sim.runner.simulate", never)
+    monkeypatch.setattr("swarmctl.sim.record.simulate", never)
     monkeypatch.setattr("swarmctl.sim.record.simulate_recorded", never)
     path = tmp_path / name
     if content is not None:
