@@ -9,7 +9,10 @@ removes a race; a process-wide side effect, on purpose and only here). For the s
 reason, unless the environment names one, the dialect is ``ardupilotmega`` (it has every
 message either autopilot sends that this adapter reads) rather than pymavlink's default
 ``all``, which costs an agent 60 ms and 7 MiB more at start; messages only ``all`` knows
-arrive as ``UNKNOWN_<id>`` and are ignored, as they were.
+arrive as ``UNKNOWN_<id>`` and are ignored, as they were. Every link opens its connection
+with that dialect named, because mavutil keeps one dialect for the whole process and
+anything else in it may switch it (a ``mavlink_connection(dialect="common")`` made
+ArduCopter's EKF_STATUS_REPORT unknown to every link opened after it).
 
 The agent talks as the vehicle's system id with the onboard computer's component id
 (191), distinct from the autopilot's (1). Leaving velocity control always streams zero
@@ -63,6 +66,7 @@ os.environ["MAVLINK20"] = "1"
 os.environ.setdefault("MAVLINK_DIALECT", "ardupilotmega")  # not "all": see the docstring
 from pymavlink import mavutil  # must see MAVLINK20 and MAVLINK_DIALECT first
 
+DIALECT = os.environ["MAVLINK_DIALECT"]  # every link's (mavutil may be switched meanwhile)
 M = mavutil.mavlink
 _LAT_MAX, _LON_MAX = 90 * 10**7, 180 * 10**7  # GLOBAL_POSITION_INT's degE7
 _log = logging.getLogger(__name__)
@@ -204,7 +208,8 @@ class PymavlinkLink:
         opening = loop.run_in_executor(
             None,
             lambda: mavutil.mavlink_connection(
-                self._device, source_system=self._sysid, source_component=COMPONENT
+                self._device, source_system=self._sysid, source_component=COMPONENT,
+                dialect=DIALECT,
             ),
         )
         try:

@@ -29,6 +29,33 @@ def mavsdk(port: int) -> str:
     return f"mavsdk:udpout://127.0.0.1:{port}"
 
 
+def test_a_link_keeps_its_dialect_whatever_switched_the_process_one(mock_fleet):
+    """mavutil keeps one dialect for the whole process: a connection made with another
+    (``common``, as a tool or a test harness may) must not make ArduCopter's
+    EKF_STATUS_REPORT unknown to the vehicle links opened after it."""
+    from pymavlink import mavutil
+
+    before = (mavutil.mavlink, mavutil.current_dialect)
+
+    async def main() -> None:
+        with mock_fleet(Personality.ARDUCOPTER) as f:
+            other = mavutil.mavlink_connection(pymavlink(f.ports[0]), dialect="common")
+            other.close()
+            assert mavutil.current_dialect == "common"
+            link = open_link(pymavlink(f.ports[0]), SETTINGS)
+            try:
+                await link.connect(10)
+                await link.wait_ready(10.0)  # the EKF's report heard: it is ready
+                assert link.position_estimate
+            finally:
+                await link.close()
+
+    try:
+        asyncio.run(main())
+    finally:
+        mavutil.mavlink, mavutil.current_dialect = before
+
+
 def test_arducopter_is_ready_only_once_its_ekf_uses_gps(mock_fleet):
     """GPS fix, home and the (STABILIZE) pre-arm bit come at once; the link waits for the
     EKF's absolute position, naming it, and an early arm is refused with ArduCopter's

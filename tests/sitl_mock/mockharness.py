@@ -145,11 +145,14 @@ def pymavlink_client(port: int) -> Iterator[object]:
 
     mavutil picks its protocol version from the MAVLINK20 environment variable when a
     connection is made; we set it only for that call (pymavlink itself would switch to
-    MAVLink 2 anyway on the first MAVLink 2 packet it receives).
+    MAVLink 2 anyway on the first MAVLink 2 packet it receives). Naming the dialect
+    switches mavutil's one dialect for the whole process: it is put back afterwards, so
+    that no connection made after this one (a vehicle link's) gets ``common``.
     """
     from pymavlink import mavutil
 
     previous = os.environ.get("MAVLINK20")
+    dialect = (mavutil.mavlink, mavutil.current_dialect)
     os.environ["MAVLINK20"] = "1"
     try:
         conn = mavutil.mavlink_connection(
@@ -159,6 +162,7 @@ def pymavlink_client(port: int) -> Iterator[object]:
             dialect="common",
         )
     finally:
+        mavutil.mavlink, mavutil.current_dialect = dialect
         if previous is None:
             os.environ.pop("MAVLINK20", None)
         else:
