@@ -36,20 +36,36 @@ def live_coverage(live) -> Config:
     return coverage_config(live, 20)
 
 
-# The modules that fly fleets in real time (real autopilots, the demo, ten or more agents,
-# SITL's fixed ports): on 2 cores two of them at once starve each other's control loops,
-# so they share one xdist group and fly one after another on one worker, while the other
-# worker runs everything else. Every module is a group of its own otherwise: its tests
-# stay together, in order, with their module fixtures (pyproject: --dist loadgroup).
+# On two xdist workers (pyproject: -n 2 --dist loadgroup), the modules that fly fleets in
+# real time (real autopilots, the demo and the map, ten or more agents, SITL's fixed
+# ports) form one "serial" group: one worker flies them one after another, since on 2
+# cores a flight beside another loses its setpoint stream (12 PX4 failsafes at once in a
+# demo, seen). Those that take a whole core for long stretches (the unit tests' numba
+# kernels, Dask, process pools) join that group when flights run: the other worker then
+# runs only what takes a small share of a core (one mock vehicle, a few Zenoh sessions).
+# Every other module is a group of its own, its tests together and in order.
 FLIGHTS = frozenset({
-    "tests/sitl/test_px4.py", "tests/sitl/test_arducopter.py", "tests/e2e/test_demo.py",
+    "tests/sitl/test_px4.py", "tests/sitl/test_arducopter.py",
     "tests/integration/test_agents.py", "tests/integration/test_partitions.py",
     "tests/integration/test_router_mesh.py", "tests/integration/test_launch_processes.py",
     "tests/integration/test_agent_process.py",
 })  # fmt: skip
+CORE_HEAVY = frozenset({
+    "tests/integration/test_sweep_workers.py", "tests/sitl_mock/test_mock_cli.py",
+})  # fmt: skip
+
+
+def _flies(module: str) -> bool:
+    return module in FLIGHTS or module.startswith("tests/e2e/")
+
+
+def _core_heavy(module: str) -> bool:
+    return module in CORE_HEAVY or module.startswith("tests/unit/")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    for item in items:
-        module = item.nodeid.split("::")[0]
-        item.add_marker(pytest.mark.xdist_group("flights" if module in FLIGHTS else module))
+    modules = [item.nodeid.split("::")[0] for item in items]
+    flights = any(_flies(m) for m in modules)
+    for item, module in zip(items, modules, strict=True):
+        serial = _flies(module) or (flights and _core_heavy(module))
+        item.add_marker(pytest.mark.xdist_group("serial" if serial else module))
