@@ -159,15 +159,46 @@ def tracking_velocity(pos: Vec2, orbit: Orbit, gain: float) -> Vec2:
 _ON_GROUND = int(Flag.ON_GROUND)
 
 
-def separation_velocity(
-    own_id: int, pos: Vec2, heard: Sequence[NodeState], min_separation_m: float, gain: float
-) -> Vec2:
+class Seen(NamedTuple):
+    """How neighbours are seen for separation: at ``now`` (the shared clock), each where
+    its announced velocity has taken it since its state's time; a state older than
+    ``fresh_s`` is not used, and one that may have come within reach since (at ``s_max``)
+    leaves the drone blind: it flies no faster than ``blind_speed`` until it is heard."""
+
+    now: float
+    fresh_s: float
+    s_max: float
+    blind_speed: float
+
+
+def separation(
+    own_id: int,
+    pos: Vec2,
+    heard: Sequence[NodeState],
+    min_separation_m: float,
+    gain: float,
+    seen: Seen | None = None,
+) -> tuple[Vec2, bool]:
     """Short-range repulsion between actual positions (SPEC 6), from every drone heard,
-    whatever its channel: ``gain`` m/s per metre closer than ``min_separation_m``."""
+    whatever its channel: ``gain`` m/s per metre closer than ``min_separation_m``; and
+    whether a neighbour not heard fresh may be within reach (``seen``; None: positions as
+    heard, none blind)."""
     vx = vy = 0.0
     x, y = pos
-    for s in heard:  # 20 Hz x every drone heard: plain ints and a box test before hypot
-        dx, dy = x - s.pos[0], y - s.pos[1]
+    blind = False
+    for s in heard:  # 10 Hz x every drone heard: plain floats and box tests before hypot
+        px, py = s.pos
+        if seen is not None:
+            age = max(0.0, seen.now - s.t)
+            px, py = px + s.vel[0] * age, py + s.vel[1] * age
+            if age > seen.fresh_s:  # where it may be by now: near enough to be in reach?
+                reach = min_separation_m + seen.s_max * age
+                if not blind and abs(x - px) < reach and abs(y - py) < reach:
+                    blind = s.id != own_id and not s.flags & _ON_GROUND and (
+                        math.hypot(x - px, y - py) < reach
+                    )
+                continue
+        dx, dy = x - px, y - py
         if abs(dx) >= min_separation_m or abs(dy) >= min_separation_m:
             continue
         if s.id == own_id or s.flags & _ON_GROUND:
@@ -182,7 +213,15 @@ def separation_velocity(
         push = gain * (min_separation_m - d)
         vx += push * ux
         vy += push * uy
-    return vx, vy
+    return (vx, vy), blind
+
+
+def separation_velocity(
+    own_id: int, pos: Vec2, heard: Sequence[NodeState], min_separation_m: float, gain: float,
+    seen: Seen | None = None,
+) -> Vec2:  # fmt: skip
+    """The repulsion term of ``separation``."""
+    return separation(own_id, pos, heard, min_separation_m, gain, seen)[0]
 
 
 def clamp_speed(v: Vec2, s_max: float) -> Vec2:
@@ -211,12 +250,15 @@ def safe_velocity(
     min_separation_m: float,
     separation_gain: float,
     horizon_s: float,
+    seen: Seen | None = None,
 ) -> tuple[Vec2, Vec2]:
-    """The horizontal setpoint: VF velocity plus separation, fenced, at most S_max.
-    Returns (setpoint, separation term)."""
-    sep = separation_velocity(own_id, pos, heard, min_separation_m, separation_gain)
-    v = clamp_speed((vf_velocity[0] + sep[0], vf_velocity[1] + sep[1]), s_max)
-    return clamp_speed(fence_velocity(pos, v, box, horizon_s), s_max), sep
+    """The horizontal setpoint: VF velocity plus separation, fenced, at most S_max (at
+    most ``seen.blind_speed`` while a neighbour in reach is not heard fresh). Returns
+    (setpoint, separation term)."""
+    sep, blind = separation(own_id, pos, heard, min_separation_m, separation_gain, seen)
+    limit = min(s_max, seen.blind_speed) if blind and seen is not None else s_max
+    v = clamp_speed((vf_velocity[0] + sep[0], vf_velocity[1] + sep[1]), limit)
+    return clamp_speed(fence_velocity(pos, v, box, horizon_s), limit), sep
 
 
 def climb_rate(altitude_m: float, target_m: float, gain: float, max_climb_m_s: float) -> float:

@@ -17,7 +17,9 @@ from swarmctl.agent.control import (
     ForceUpdate,
     Own,
     RootView,
+    Seen,
     Vec2,
+    clamp_speed,
     climb_rate,
     force_update,
     orbit_reference,
@@ -102,17 +104,20 @@ class Controller:
         self, tel: Telemetry, heard: Sequence[NodeState], now: float, monitoring: bool
     ) -> Command:
         """The setpoint from the newest position: the VF velocity (as orbit tracking,
-        while monitoring) plus separation, fenced, clamped to S_max, and the climb toward
-        the altitude layer. A VF velocity older than 1.5 periods is not flown: stop."""
+        while monitoring) plus separation from where the neighbours heard fresh are by
+        now, fenced, clamped to S_max (slower while one that may be near is not heard),
+        and the climb toward the altitude layer. A VF velocity older than 1.5 periods is
+        not flown: stop."""
         s, p, mono = self.settings, self.params, self._mono()
         pos = (tel.position.east_m, tel.position.north_m)
         vf: Vec2 = (0.0, 0.0)
         accel: Enu | None = None
         if monitoring and mono - self.updated_at <= STALE_PERIODS * p.dt:
             vf, accel = self._tracked(tel, now, mono)
+        seen = Seen(now, s.separation_fresh_s, p.s_max, s.blind_speed_m_s)
         setpoint, self.separation = safe_velocity(
             self.node_id, pos, vf, heard, self.box, p.s_max, s.min_separation_m,
-            s.separation_gain, p.dt,
+            s.separation_gain, p.dt, seen,
         )  # fmt: skip
         self.setpoint = setpoint
         up = climb_rate(
@@ -131,7 +136,8 @@ class Controller:
         age = max(0.0, mono - tel.time_s)
         pos = (tel.position.east_m + tel.velocity.east_m * age,
                tel.position.north_m + tel.velocity.north_m * age)  # fmt: skip
-        velocity = tracking_velocity(pos, ref, self.settings.orbit_gain)
+        tracked = tracking_velocity(pos, ref, self.settings.orbit_gain)
+        velocity = clamp_speed(tracked, self.params.s_max)  # S_max where it is computed
         if math.dist(pos, ref.point) > self.params.r_circle / 2:
             return velocity, None  # still closing in: the orbit's curvature is not ours yet
         return velocity, Enu(ref.accel[0], ref.accel[1], 0.0)

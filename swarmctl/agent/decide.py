@@ -123,6 +123,9 @@ class Rules:
     node_id: int
     settings: AgentSettings
     fleet_size: int | None  # drones in the fleet (1: never isolated); None: not configured
+    # link.autopilot_failsafe: ignore: take off even when the autopilot's own failsafe is
+    # not as needed (warned at every take-off); else such a take-off is refused
+    ignore_failsafe: bool = False
 
 
 @dataclass(frozen=True)
@@ -142,6 +145,9 @@ class AgentState:
     running: Running | None = None
     op_seq: int = 0
     took_off: bool = False  # auto_takeoff acts once: a drone that landed stays landed
+    # what keeps the autopilot's own failsafe (its offboard/guided timeouts, checked at
+    # every connect) from being as needed; '' when it is: no take-off while it is not
+    failsafe: str = ""
     leaving: bool = False  # battery low: announced, then RTL
     leave_at: float | None = None  # shared clock: RTL from then on
     rtl_tries: int = 0
@@ -195,6 +201,7 @@ class OpDone:
     reason: str = ""
     cancelled: bool = False
     latest: Telemetry | None = None  # the vehicle as it was at the end
+    failsafe: str = ""  # a connect's: what is not as needed of the autopilot's failsafe
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -368,6 +375,8 @@ def _sense(state: AgentState, s: Sense, rules: Rules, out: list[Do]) -> AgentSta
             return state
         if s.duplicate_id:
             return _failed(state, Op.TAKEOFF, _duplicate(rules.node_id), s.mono, rules, out)
+        if (refused := _unsafe_takeoff(state, rules, out)) is not None:
+            return _failed(state, Op.TAKEOFF, refused, s.mono, rules, out)
         return _start(state, Op.TAKEOFF, s.mono, out)
     if state.phase is not Phase.LINK_LOST and not s.link_healthy:
         if busy:
@@ -551,8 +560,22 @@ def _duplicate(me: int) -> str:
     return f"another node announces id {me}: not taking off"
 
 
+def _unsafe_takeoff(state: AgentState, rules: Rules, out: list[Do]) -> str | None:
+    """The refusal of a take-off while the autopilot's own failsafe (what stops the drone
+    if this agent dies) is not as needed; None: take off (``ignore``: with a warning)."""
+    if not state.failsafe:
+        return None
+    if rules.ignore_failsafe:
+        out.append(Log("taking off WITHOUT the autopilot's own failsafe "
+                       "(link.autopilot_failsafe: ignore)", {"problem": state.failsafe},
+                       level=logging.WARNING))  # fmt: skip
+        return None
+    return f"take-off refused: {state.failsafe}"
+
+
 def _succeeded(state: AgentState, d: OpDone, running: Running, out: list[Do]) -> AgentState:
     if d.op is Op.CONNECT:
+        state = replace(state, failsafe=d.failsafe)
         out.append(Present(True))
         phase = vehicle_phase(d.latest) if d.latest is not None else Phase.ON_GROUND
         if phase is None:
@@ -648,6 +671,9 @@ def _command(state: AgentState, c: CommandIn, rules: Rules, out: list[Do]) -> Ag
                 Answer(True, f"channel {c.target_channel} as {role.value}")]  # fmt: skip
         return state
     answer = already(state, c.action, c.duplicate_id, me)
+    if answer is None and c.action is Ask.TAKEOFF:
+        refused = _unsafe_takeoff(state, rules, out)
+        answer = (False, refused) if refused is not None else None
     if answer is not None:
         out.append(Answer(*answer))
         return state

@@ -10,7 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import Awaitable, Callable
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from swarmctl.agent.decide import Op, OpDone, Running
 from swarmctl.agent.phases import Phase
@@ -46,8 +46,16 @@ class Agent(Protocol):
     def warn(self, what: str, **fields: object) -> None: ...
 
 
-async def connect(agent: Agent) -> Telemetry | None:
-    """Until the vehicle is heard and ready; the snapshot that shows its mode."""
+class Connected(NamedTuple):
+    """A connect's end: the snapshot that shows the vehicle's mode, and what keeps the
+    autopilot's own failsafe from being as this agent needs it ('' when it is)."""
+
+    latest: Telemetry | None
+    failsafe: str
+
+
+async def connect(agent: Agent) -> Connected:
+    """Until the vehicle is heard and ready; its mode and its failsafe's state."""
     s = agent.settings
     while True:
         try:
@@ -59,7 +67,7 @@ async def connect(agent: Agent) -> Telemetry | None:
                 await asyncio.wait_for(agent.link.close(), BEST_EFFORT_S)
             agent.reopen_link()  # a link that failed to connect is not reused
             await asyncio.sleep(s.reconnect_s)
-    await check_autopilot_failsafe(agent)
+    failsafe = await check_autopilot_failsafe(agent)
     while True:
         try:
             await agent.link.wait_ready(s.ready_timeout_s)
@@ -67,7 +75,7 @@ async def connect(agent: Agent) -> Telemetry | None:
         except NotReady as err:
             agent.event("vehicle not ready", once_per="ready", error=str(err))
             await asyncio.sleep(s.reconnect_s)
-    return await known_mode(agent)
+    return Connected(await known_mode(agent), failsafe)
 
 
 async def known_mode(agent: Agent, timeout_s: float = 5.0) -> Telemetry | None:
@@ -82,23 +90,27 @@ async def known_mode(agent: Agent, timeout_s: float = 5.0) -> Telemetry | None:
     return agent.link.latest
 
 
-async def check_autopilot_failsafe(agent: Agent) -> None:
-    """Set (or only read, with ``link.autopilot_failsafe: verify``) the autopilot's own
-    timeouts that stop the drone when this agent dies; say loudly what is not as wanted."""
+async def check_autopilot_failsafe(agent: Agent) -> str:
+    """Set (or only read, with ``link.autopilot_failsafe: verify`` or ``ignore``) the
+    autopilot's own timeouts that stop the drone when this agent dies; say loudly what is
+    not as wanted, and return it ('' when all is: ``decide`` refuses a take-off else)."""
     apply = agent.config.link.autopilot_failsafe == "set"
     try:
         checks = await agent.link.ensure_failsafe(apply)
     except VehicleError as err:
         agent.warn("autopilot failsafe not checked", error=str(err))
-        return
+        return f"autopilot failsafe not checked ({err})"
     bad = [c.describe() for c in checks if not c.ok]
     if bad:
+        problems = "; ".join(bad)
         agent.warn(
             "autopilot failsafe NOT as this agent needs it: a dead agent may leave the drone"
-            " flying its last setpoint", problems="; ".join(bad),
+            " flying its last setpoint", problems=problems,
         )  # fmt: skip
-    elif checks:
+        return f"autopilot failsafe not as needed: {problems}"
+    if checks:
         agent.event("autopilot failsafe", params=", ".join(c.describe() for c in checks))
+    return ""
 
 
 async def arm_with_retries(agent: Agent) -> None:
@@ -191,15 +203,19 @@ class Operations:
             reason = f"{type(err).__name__}: {err}"
             self._agent.errors += 1
         else:
-            self._ended(running, ok=True, latest=result if isinstance(result, Telemetry) else None)
+            if isinstance(result, Connected):
+                self._ended(running, ok=True, latest=result.latest, failsafe=result.failsafe)
+            else:
+                self._ended(running, ok=True)
             return True, f"{op.value}: {self._agent.phase.value}"
         self._ended(running, ok=False, reason=reason)
         return False, f"{op.value}: {reason}"
 
     def _ended(self, running: Running, ok: bool, reason: str = "", cancelled: bool = False,
-               latest: Telemetry | None = None) -> None:  # fmt: skip
+               latest: Telemetry | None = None, failsafe: str = "") -> None:  # fmt: skip
         a = self._agent
         self._report(OpDone(
             seq=running.seq, op=running.op, now=a.now(), mono=a.mono(), ok=ok, reason=reason,
             cancelled=cancelled, latest=latest if latest is not None else a.link.latest,
+            failsafe=failsafe,
         ))  # fmt: skip

@@ -58,7 +58,10 @@ class Agent:
         self._clock, self._mono, self._reopen = clock, mono, reopen
         self.settings = config.agent
         params = config.flown_params()
-        self.rules = Rules(node_id, self.settings, config.fleet.size if config.fleet else None)
+        self.rules = Rules(
+            node_id, self.settings, config.fleet.size if config.fleet else None,
+            ignore_failsafe=config.link.autopilot_failsafe == "ignore",
+        )  # fmt: skip
         self.state: AgentState = core.initial(clock(), mono())
         self.membership = Membership.start(node_id, config.uav.root_id, clock())
         self.membership.anchored = params.square

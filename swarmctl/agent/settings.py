@@ -53,6 +53,11 @@ class AgentSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     safety_rate_hz: Annotated[float, Meta(ge=5, le=50)] = 10.0  # separation/fence refresh
     min_separation_m: Positive = 15.0  # SPEC 6: repulsion between actual positions below this
     separation_gain: Positive = 0.5  # m/s of repulsion per metre inside min_separation_m
+    # separation uses each neighbour where its velocity has taken it since its state, and
+    # only states heard within this; one older that may have come within reach since (at
+    # S_max) slows the drone to blind_speed_m_s until it is heard again
+    separation_fresh_s: Positive = 1.0
+    blind_speed_m_s: Positive = 2.0
     vertical_gain: Positive = 0.5  # climb rate per metre of altitude error, 1/s
     isolation_timeout_s: Positive = 10.0  # hear no root and no neighbour this long: hold
     rtl_timeout_s: Positive = 30.0  # still isolated this long after holding: return to launch

@@ -239,6 +239,12 @@ def record(ctx: Context, out: Path, duration: float | None, append: bool) -> Non
 )
 @click.option("--read-only", is_flag=True, help="Show the fleet; take no command.")
 @click.option(
+    "--no-token",
+    is_flag=True,
+    help="Take commands without a token (any process that reaches the map may then command "
+    "the fleet): warned at start.",
+)
+@click.option(
     "--config",
     "config_path",
     type=click.Path(dir_okay=False, path_type=Path),
@@ -247,7 +253,12 @@ def record(ctx: Context, out: Path, duration: float | None, append: bool) -> Non
 )
 @click.pass_obj
 def web(
-    ctx: Context, listen: str, replay: Path | None, read_only: bool, config_path: Path | None
+    ctx: Context,
+    listen: str,
+    replay: Path | None,
+    read_only: bool,
+    no_token: bool,
+    config_path: Path | None,
 ) -> None:
     """The live map in the browser: drones, networks, links, detections; commands."""
     from swarmctl.gcs.web import run as map_run
@@ -257,7 +268,8 @@ def web(
         ctx.use_config(config_path or ctx.config_path, live=replay is None)
     try:
         where = map_run.parse_listen(listen)
-        token = None if replay else map_run.command_token(ctx.config, where)
+        live_commands = replay is None and not read_only
+        token = map_run.command_token(ctx.config, no_token) if live_commands else None
     except ValueError as err:
         raise UserError(str(err)) from None
 
@@ -267,9 +279,13 @@ def web(
         except ListenError as err:
             raise UserError(f"--listen: {err}") from None
         def ready() -> None:
-            click.echo(f"map: {where.url(port)}")
-            if token is not None and ctx.config.web.token_file is None:
+            generated = token is not None and ctx.config.web.token_file is None
+            click.echo(f"map: {where.url(port, token if generated else None)}")
+            if generated:
                 click.echo(f"token for commands: {token}")
+            if live_commands and token is None:
+                click.echo("WARNING: --no-token: the map takes commands without a token: any "
+                           "process that reaches it may command the fleet", err=True)  # fmt: skip
 
         try:
             await until_stopped(None, ready)

@@ -35,9 +35,10 @@ class LinkOptions(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     altitude_tolerance_m: Positive = 0.5  # takeoff is done this close to the target
     max_accel_m_s2: Positive = 3.0  # clamp of the acceleration feed-forward (horizontal)
     # The autopilot's own last line when this controller dies (docs/real_drones.md, "The
-    # autopilot's own failsafe"): set at connect ("set"), or only read back and warned
-    # about ("verify").
-    autopilot_failsafe: Literal["set", "verify"] = "set"
+    # autopilot's own failsafe"): set at connect ("set"), or only read back ("verify"); a
+    # take-off is refused while it is not as needed, unless "ignore" (read, and a warning
+    # at every take-off: a dead agent may then leave its drone flying)
+    autopilot_failsafe: Literal["set", "verify", "ignore"] = "set"
     guided_timeout_s: Annotated[float, Meta(ge=0.1, le=5.0)] = 0.4  # ArduCopter GUID_TIMEOUT
     offboard_loss_timeout_s: Annotated[float, Meta(ge=0.1, le=5.0)] = 0.5  # PX4 COM_OF_LOSS_T
 

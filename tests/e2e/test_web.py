@@ -324,3 +324,26 @@ def test_with_a_token_configured_the_page_commands_only_with_it(browser, flight,
         text = confirm(page, "RESUME: every drone of network 0?", "resume 0")
         assert text.startswith("resume 0: ok"), text
         assert page.errors == []
+
+
+def test_on_loopback_too_a_command_needs_the_token_the_printed_address_carries(browser, flight):
+    with map_server(*gcs_args(flight), "web") as url:
+        address, _, fragment = url.partition("#")
+        assert fragment.startswith("token=") and len(fragment) > 20, url
+        page = open_map(browser, address)  # the page without its token: asked for it
+        until(page, f"window.swarmMap.frame().drones.length === {N}")
+        assert page.is_visible("#token") and page.input_value("#token") == ""
+        page.select_option("#fly-scope", "net")
+        page.click("button.fly[data-action=resume]")
+        text = confirm(page, "RESUME: every drone of network 0?", "resume 0")
+        assert text == "resume 0: REFUSED refused: wrong or missing token", text
+        page = open_map(browser, url)  # as printed: the token comes with it, off the bar
+        until(page, f"window.swarmMap.frame().drones.length === {N}")
+        assert page.input_value("#token") == fragment.removeprefix("token=")
+        assert "#" not in page.url
+        page.select_option("#fly-scope", "net")
+        page.click("button.fly[data-action=resume]")
+        assert confirm(page, "RESUME: every drone of network 0?", "resume 0").startswith(
+            "resume 0: ok"
+        )
+        assert page.errors == []

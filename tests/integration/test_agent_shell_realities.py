@@ -131,14 +131,34 @@ def test_a_px4_landing_is_not_taken_for_a_pilot(caplog):
     asyncio.run(main())
 
 
-def test_an_autopilot_failsafe_not_as_needed_is_said_loudly(caplog):
+def test_an_autopilot_failsafe_not_as_needed_is_said_loudly_and_no_take_off(caplog):
     caplog.set_level(logging.INFO, logger="swarmctl.agent.runtime")
 
     async def main() -> None:
         async with flying(config_with(), {0: "fake:home=300,300&failsafe=unset"}) as fleet:
             await until(lambda: fleet.agents[0].phase is Phase.ON_GROUND)
+            ack = await fleet.send(0, Action.TAKEOFF)
+            assert not ack.ok and "take-off refused: autopilot failsafe not as needed" in ack.reason
+            assert "GUID_TIMEOUT is 3, wanted 0.4" in ack.reason, ack
+            assert fleet.agents[0].phase is Phase.ON_GROUND and not fleet.link(0).armed
 
     asyncio.run(main())
     loud = [r for r in caplog.records if r.levelno == logging.WARNING]
     assert loud and "NOT as this agent needs it" in loud[0].getMessage()
     assert "GUID_TIMEOUT is 3, wanted 0.4" in loud[0].getMessage()
+
+
+def test_ignore_takes_off_without_the_autopilot_failsafe_and_says_so(caplog):
+    caplog.set_level(logging.INFO, logger="swarmctl.agent.runtime")
+    config = config_with(link__autopilot_failsafe="ignore")
+
+    async def main() -> None:
+        async with flying(config, {0: "fake:home=300,300&failsafe=unset"}) as fleet:
+            await until(lambda: fleet.agents[0].phase is Phase.ON_GROUND)
+            ack = await fleet.send(0, Action.TAKEOFF)
+            assert ack.ok, ack
+            await until(lambda: fleet.agents[0].phase is Phase.MONITORING)
+
+    asyncio.run(main())
+    said = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert any("taking off WITHOUT the autopilot's own failsafe" in m for m in said), said

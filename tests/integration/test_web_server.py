@@ -277,7 +277,8 @@ def test_listen_addresses_and_tokens():
     for bad in ("8080", "host:", ":80", "h:99999", "h:x"):
         with pytest.raises(ValueError, match="--listen"):
             parse_listen(bad)
-    assert command_token(CONFIG, parse_listen("127.0.0.1:1")) is None
-    fresh = command_token(CONFIG, parse_listen("0.0.0.0:1"))
-    assert fresh is not None and len(fresh) >= 16
-    assert fresh != command_token(CONFIG, parse_listen("0.0.0.0:1"))
+    fresh = command_token(CONFIG)  # on loopback too: any local process could command else
+    assert fresh is not None and len(fresh) >= 16 and fresh != command_token(CONFIG)
+    assert command_token(CONFIG, no_token=True) is None  # asked for: --no-token
+    url = parse_listen("127.0.0.1:0").url(8080, fresh)
+    assert url == f"http://127.0.0.1:8080/#token={fresh}"  # a fragment: never sent

@@ -1,7 +1,10 @@
 """The SITL tests fly real autopilots when they are given (tests/sitl/autopilots.py);
-without them they skip and say how to enable them."""
+without them they skip and say how to enable them, unless SWARMCTL_REQUIRE_SITL is set
+(CI): then a missing autopilot fails them."""
 
 from __future__ import annotations
+
+import os
 
 import pytest
 
@@ -10,6 +13,8 @@ from tests.sitl.autopilots import ARDUCOPTER_ENV, PX4_ENV, arducopter_binary, px
 
 def _given(found: object, how: str) -> object:
     if found is None:
+        if os.environ.get("SWARMCTL_REQUIRE_SITL"):
+            pytest.fail(f"{how}; SWARMCTL_REQUIRE_SITL is set: the real autopilots must fly")
         pytest.skip(how)
     return found
 

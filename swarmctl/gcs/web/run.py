@@ -26,9 +26,12 @@ class Listen:
     def loopback(self) -> bool:
         return is_loopback(self.host)
 
-    def url(self, port: int | None = None) -> str:
+    def url(self, port: int | None = None, token: str | None = None) -> str:
+        """The page's address; with ``token`` in its fragment (never sent to the server:
+        the page reads it and sends it with each command)."""
         host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"http://{host}:{self.port if port is None else port}/"
+        fragment = f"#token={token}" if token else ""
+        return f"http://{host}:{self.port if port is None else port}/{fragment}"
 
 
 def check_free(listen: Listen) -> None:
@@ -54,9 +57,10 @@ def parse_listen(text: str) -> Listen:
     return Listen(host, int(port))
 
 
-def command_token(config: Config, listen: Listen) -> str | None:
+def command_token(config: Config, no_token: bool = False) -> str | None:
     """The token the page's commands need: the configured one (``web.token_file``), else a
-    fresh one when listening beyond loopback, else none."""
+    fresh one, on loopback too (any local process could command the fleet otherwise);
+    none only when asked (``no_token``)."""
     path = config.web.token_file
     if path is not None:
         try:
@@ -66,7 +70,7 @@ def command_token(config: Config, listen: Listen) -> str | None:
         if len(token) < 16:
             raise ValueError(f"web.token_file {path}: the token must be at least 16 characters")
         return token
-    return None if listen.loopback else secrets.token_urlsafe(18)
+    return None if no_token else secrets.token_urlsafe(18)
 
 
 def frame_settings(config: Config, comm_range_m: float | None = None) -> FrameSettings:

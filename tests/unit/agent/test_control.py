@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given
@@ -12,12 +13,14 @@ from hypothesis import strategies as st
 from swarmctl.agent.control import (
     Own,
     RootView,
+    Seen,
     clamp_speed,
     climb_rate,
     fence_velocity,
     force_update,
     orbit_reference,
     safe_velocity,
+    separation,
     separation_velocity,
     tracking_velocity,
 )
@@ -221,6 +224,41 @@ def test_coincident_drones_separate_in_a_deterministic_opposite_direction():
     assert b == pytest.approx((-a[0], -a[1]))  # they move apart, not together
     again = separation_velocity(3, (100.0, 100.0), [state(8, (100.0, 100.0))], MIN_SEP, GAIN)
     assert again == a
+
+
+def moving(node: int, pos, vel, t: float) -> NodeState:
+    return msgspec.structs.replace(state(node, pos), vel=vel, t=t)
+
+
+SEEN = Seen(now=100.6, fresh_s=1.0, s_max=10.0, blind_speed=2.0)
+
+
+def test_separation_uses_where_a_neighbour_is_by_now():
+    heard = [moving(1, (306.0, 300.0), (5.0, 0.0), t=100.0)]  # 0.6 s ago, 3 m further east
+    v = separation_velocity(3, (300.0, 300.0), heard, MIN_SEP, GAIN, SEEN)
+    assert v == pytest.approx((-GAIN * (MIN_SEP - 9.0), 0.0))
+    closing = [moving(1, (306.0, 300.0), (-5.0, 0.0), t=100.0)]  # ... or 3 m closer
+    v = separation_velocity(3, (300.0, 300.0), closing, MIN_SEP, GAIN, SEEN)
+    assert v == pytest.approx((-GAIN * (MIN_SEP - 3.0), 0.0))
+    assert separation_velocity(3, (300.0, 300.0), closing, MIN_SEP, GAIN) == pytest.approx(
+        (-GAIN * (MIN_SEP - 6.0), 0.0)
+    )  # without ``seen``: as heard
+
+
+def test_a_neighbour_not_heard_fresh_is_not_used_but_slows_the_drone_while_it_may_be_near():
+    old = [moving(1, (306.0, 300.0), (0.0, 0.0), t=99.0)]  # 1.6 s ago
+    (v, blind) = separation(3, (300.0, 300.0), old, MIN_SEP, GAIN, SEEN)
+    assert v == (0.0, 0.0) and blind
+    far = [moving(1, (500.0, 300.0), (0.0, 0.0), t=99.0)]  # 200 m off: 16 m in 1.6 s at S_max
+    assert separation(3, (300.0, 300.0), far, MIN_SEP, GAIN, SEEN) == ((0.0, 0.0), False)
+    landed = [msgspec.structs.replace(old[0], flags=int(Flag.ON_GROUND))]
+    assert not separation(3, (300.0, 300.0), landed, MIN_SEP, GAIN, SEEN)[1]
+    fast = (8.0, 0.0)
+    slowed, _ = safe_velocity(3, (300.0, 300.0), fast, old, FENCE, S_MAX, MIN_SEP, GAIN, 1.0,
+                              SEEN)  # fmt: skip
+    assert math.hypot(*slowed) == pytest.approx(SEEN.blind_speed)
+    free, _ = safe_velocity(3, (300.0, 300.0), fast, far, FENCE, S_MAX, MIN_SEP, GAIN, 1.0, SEEN)
+    assert free == pytest.approx(fast)
 
 
 # --- speed, fence, altitude ------------------------------------------------------------

@@ -3,14 +3,18 @@ update leaves for the safety loop, and when the safety loop stops flying it."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import msgspec
+from hypothesis import given
+from hypothesis import strategies as st
 
 from swarmctl.agent.control import Own, RootView
 from swarmctl.agent.controller import Controller
 from swarmctl.config import load_config
 from swarmctl.geo import Enu
+from swarmctl.gossip.messages import NodeState, Role
 from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
 
 CONFIG = load_config("configs/live.yaml")
@@ -87,3 +91,30 @@ def test_the_layer_is_held_and_the_trace_explains_the_update():
     trace = c.trace(1000.0, "monitoring", late_s=0.01)
     assert trace.node == 0 and trace.v_vf == c.update.velocity and trace.late_s == 0.01
     assert trace.v_setpoint == c.setpoint and trace.v_separation == c.separation
+
+
+coords = st.floats(min_value=-2000.0, max_value=2000.0, allow_nan=False)
+velocities = st.floats(min_value=-30.0, max_value=30.0, allow_nan=False)
+
+
+@given(
+    st.tuples(coords, coords), st.tuples(velocities, velocities),
+    st.lists(st.tuples(coords, coords, velocities, velocities), max_size=6),
+    st.floats(min_value=0.0, max_value=3.0), st.booleans(),
+)  # fmt: skip
+def test_no_setpoint_is_ever_faster_than_s_max(offset, vel, others, late, monitoring):
+    """Wherever the drone is against its orbit (far off it: the tracking term is large),
+    however fast it flies and whatever it hears, the controller asks at most S_max."""
+    c = controller()
+    c.step(ROOT, [], RootView(MID, (MID[0] + 500.0, MID[1])), now=1000.0)
+    pos = (MID[0] + offset[0] / 10, MID[1] + offset[1] / 10)
+    tel = dataclasses.replace(telemetry(MONO[0] - late, pos), velocity=Enu(vel[0], vel[1], 0.0))
+    heard = [
+        NodeState(id=i + 1, channel=0, role=Role.MONITOR, t=1000.0 - late, seq=1,
+                  pos=(pos[0] + x / 100, pos[1] + y / 100), centre=pos, vel=(vx, vy),
+                  alt_m=20.0, cohesion=1.0, battery=0.9, mode="guided")
+        for i, (x, y, vx, vy) in enumerate(others)
+    ]  # fmt: skip
+    command = c.command(tel, heard, now=1000.0 + late, monitoring=monitoring)
+    assert math.hypot(command.east, command.north) <= c.params.s_max
+    assert abs(command.up) <= CONFIG.link.max_climb_m_s

@@ -8,6 +8,8 @@ failsafe table.
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,9 +63,11 @@ class Drive:
     root_known: bool = True  # the network: its root's beacon is heard
     actions: list[core.Do] = field(default_factory=list)
 
+    ignore_failsafe: bool = False  # link.autopilot_failsafe: ignore
+
     def __post_init__(self) -> None:
         settings = msgspec.structs.replace(SETTINGS, auto_takeoff=self.auto_takeoff)
-        self.rules = core.Rules(ME, settings, self.fleet_size)
+        self.rules = core.Rules(ME, settings, self.fleet_size, self.ignore_failsafe)
         self.state = core.initial(self.now, self.mono)
 
     def feed(self, event: core.Input) -> list[core.Do]:
@@ -105,12 +109,12 @@ class Drive:
         return out
 
     def end(self, op: Op, ok: bool = True, reason: str = "", cancelled: bool = False,
-            seq: int | None = None) -> list[core.Do]:  # fmt: skip
+            seq: int | None = None, failsafe: str = "") -> list[core.Do]:  # fmt: skip
         running = self.state.running
         assert seq is not None or (running is not None and running.op is op), (op, running)
         return self.feed(core.OpDone(
             seq=seq if seq is not None else running.seq, op=op, now=self.now, mono=self.mono,
-            ok=ok, reason=reason, cancelled=cancelled, latest=self.tel(),
+            ok=ok, reason=reason, cancelled=cancelled, latest=self.tel(), failsafe=failsafe,
         ))  # fmt: skip
 
     def command(self, action: Action, is_root: bool = False, **kw) -> list[core.Do]:
@@ -236,6 +240,50 @@ def test_a_takeoff_command_arms_climbs_and_joins():
     assert d.state.phase is Phase.JOINING  # waits for its root's beacon
     d.sense(root_known=True)
     assert d.state.phase is Phase.MONITORING
+
+
+UNSET = "autopilot failsafe not as needed: GUID_TIMEOUT is 3, wanted 0.4 (...)"
+
+
+def test_no_take_off_while_the_autopilots_own_failsafe_is_not_as_needed():
+    d = Drive()
+    d.vehicle = dict(ON_GROUND)
+    assert started(d.sense()) == [Op.CONNECT]
+    d.end(Op.CONNECT, failsafe=UNSET)
+    out = d.command(Action.TAKEOFF)
+    assert answers(out) == [(False, f"take-off refused: {UNSET}")] and not started(out)
+    assert d.state.phase is Phase.ON_GROUND
+    auto = Drive(auto_takeoff=True)
+    auto.vehicle = dict(ON_GROUND)
+    auto.sense()
+    auto.end(Op.CONNECT, failsafe=UNSET)
+    out = auto.tick(5.0)
+    assert not started(out) and auto.state.phase is Phase.ON_GROUND
+    assert "operation failed" in logged(out)  # said (once per reconnect_s), not flown
+
+
+def test_a_connect_that_finds_the_failsafe_as_needed_allows_the_take_off_again():
+    d = Drive().connected()
+    d.state = dataclasses.replace(d.state, failsafe=UNSET)  # a connect before had found it
+    d.vehicle = dict(ON_GROUND)
+    d.wait(0.2)
+    d.sense(healthy=False)  # the link lost and connected afresh
+    d.tick(11.0, healthy=False)
+    d.end(Op.RELEASE)
+    assert started(d.tick(0.2)) == [Op.CONNECT]
+    d.end(Op.CONNECT)
+    assert started(d.command(Action.TAKEOFF)) == [Op.TAKEOFF]
+
+
+def test_ignore_takes_off_without_the_failsafe_and_warns_at_every_take_off():
+    d = Drive(ignore_failsafe=True)
+    d.vehicle = dict(ON_GROUND)
+    d.sense()
+    d.end(Op.CONNECT, failsafe=UNSET)
+    out = d.command(Action.TAKEOFF)
+    assert started(out) == [Op.TAKEOFF]
+    warned = [a for a in out if isinstance(a, core.Log) and "WITHOUT" in a.what]
+    assert warned and warned[0].level == logging.WARNING and warned[0].fields["problem"] == UNSET
 
 
 def test_a_refused_arm_leaves_it_on_the_ground_disarmed_and_auto_takeoff_retries():

@@ -456,6 +456,15 @@ for (const b of document.querySelectorAll("button.fly")) {
   });
 }
 $("token-form").addEventListener("submit", (e) => e.preventDefault());
+// the address `swarmctl gcs web` prints carries the token in its fragment (never sent to
+// the server): taken into the field, then dropped from the address bar
+{
+  const given = new URLSearchParams(location.hash.slice(1)).get("token");
+  if (given) {
+    $("token").value = given;
+    history.replaceState(null, "", location.pathname + location.search);
+  }
+}
 $("play").addEventListener("click", () => request({ op: state.frame && state.frame.replay && state.frame.replay.playing ? "pause" : "play" }));
 $("speed").addEventListener("change", (e) => request({ op: "speed", value: Number(e.target.value) }));
 $("seek").addEventListener("input", () => { state.dragging = true; });
