@@ -30,7 +30,15 @@ from swarmctl.gossip.messages import (
     encode,
     sane,
 )
-from swarmctl.gossip.security import FleetKey, Rejected, Signer, Verifier
+from swarmctl.gossip.security import (
+    CommandKey,
+    CommandSigner,
+    CommandVerifier,
+    FleetKey,
+    Rejected,
+    Signer,
+    Verifier,
+)
 from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import Handle, Transport
 
@@ -63,12 +71,20 @@ class GossipHub:
         key: FleetKey | None,
         clock: Callable[[], float] = time.time,
         fleet_size: int = 1,
+        commands: CommandKey | None = None,
     ) -> None:
+        """``key``: the fleet's (states, beacons, detections, Acks); ``commands``: the
+        ground station's command key, its private half on a ground station (it signs
+        commands), its public half on a drone (it verifies them)."""
         self.transport, self.settings, self.clock = transport, settings, clock
         self.fleet_size = fleet_size
         self.keys = Keys(settings.fleet, settings.cell_m)
+        window = settings.timestamp_window_s
         self.signer = Signer(key, clock) if key else None
-        self.verifier = Verifier(key, clock, settings.timestamp_window_s) if key else None
+        self.verifier = Verifier(key, clock, window) if key else None
+        can_sign = commands is not None and commands.private is not None
+        self.command_signer = CommandSigner(commands, clock) if can_sign else None
+        self.command_verifier = CommandVerifier(commands, clock, window) if commands else None
         self.states: dict[int, tuple[float, NodeState]] = {}  # id -> (heard at, state)
         self._beacons: dict[int, tuple[float, RootBeacon]] = {}  # channel -> ...
         self.alive: set[int] = set()
@@ -165,8 +181,10 @@ class GossipHub:
         return entry
 
     # --- receiving ---------------------------------------------------------------------
-    def seal(self, body: bytes) -> bytes:
-        if self.settings.sign_states:
+    def seal(self, body: bytes, always: bool = False) -> bytes:
+        """``body`` signed with the fleet key (states and detections only when
+        ``sign_states``; beacons, which move the swarm, ``always``)."""
+        if always or self.settings.sign_states:
             if self.signer is None:
                 raise GossipError("sign_states is on but no fleet key is configured")
             return self.signer.seal(body)
@@ -204,9 +222,13 @@ class GossipHub:
             return None
         return msg
 
-    def _keyed(self, key: str, payload: bytes, kind: type, field: str) -> Message | None:
-        """The message if it is a ``kind`` whose ``field`` is the id its key ends with."""
-        msg = self.open(key, payload, self.settings.sign_states)
+    def _keyed(
+        self, key: str, payload: bytes, kind: type, field: str, signed: bool | None = None
+    ) -> Message | None:
+        """The message if it is a ``kind`` whose ``field`` is the id its key ends with
+        (``signed``: checked against the fleet key; None: as ``sign_states`` says)."""
+        signed = self.settings.sign_states if signed is None else signed
+        msg = self.open(key, payload, signed)
         if msg is not None and (
             not isinstance(msg, kind) or Keys.last_int(key) != getattr(msg, field)
         ):
@@ -233,7 +255,7 @@ class GossipHub:
             listener(msg)
 
     def _on_beacon(self, key: str, payload: bytes) -> None:
-        msg = self._keyed(key, payload, RootBeacon, "channel")
+        msg = self._keyed(key, payload, RootBeacon, "channel", signed=True)  # always signed
         if not isinstance(msg, RootBeacon):
             return
         for listener in self.beacon_listeners:  # every verified beacon, also losing ones

@@ -28,7 +28,7 @@ from swarmctl.gossip.messages import (
     encode,
     sane,
 )
-from swarmctl.gossip.security import FleetKey, Rejected
+from swarmctl.gossip.security import CommandKey, FleetKey, Rejected
 from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import Handle, Reply, Transport
 
@@ -50,10 +50,13 @@ class GossipNode:
         node_id: int | None = None,
         clock: Callable[[], float] = time.time,
         fleet_size: int = 1,
+        commands: CommandKey | None = None,
     ) -> None:
         """A node alone on ``transport`` (its own hub). ``node_id`` None: a ground station
-        (hears everything, serves no commands)."""
-        self._attach(GossipHub(transport, settings, key, clock, fleet_size), node_id)
+        (hears everything, serves no commands). ``commands``: the ground station's command
+        key (its private half to send commands, its public half to serve them)."""
+        hub = GossipHub(transport, settings, key, clock, fleet_size, commands)
+        self._attach(hub, node_id)
 
     @classmethod
     def on(cls, hub: GossipHub, node_id: int | None) -> GossipNode:
@@ -144,7 +147,10 @@ class GossipNode:
         self._transport.put(key, self._hub.seal(encode(state)))
 
     def publish_beacon(self, beacon: RootBeacon) -> None:
-        self._transport.put(self.keys.root(beacon.channel), self._hub.seal(encode(beacon)))
+        """Always signed: a beacon moves the network that follows it."""
+        self._transport.put(
+            self.keys.root(beacon.channel), self._hub.seal(encode(beacon), always=True)
+        )
 
     def publish_detection(self, detection: Detection) -> None:
         self._transport.put(self.keys.detect(detection.node), self._hub.seal(encode(detection)))
@@ -184,8 +190,8 @@ class GossipNode:
 
     @property
     def signs(self) -> bool:
-        """It holds the fleet key (it can sign commands)."""
-        return self._hub.signer is not None
+        """It holds the ground station's private key (it can sign commands)."""
+        return self._hub.command_signer is not None
 
     @property
     def alive(self) -> frozenset[int]:
@@ -227,11 +233,11 @@ class GossipNode:
 
     def _on_query(self, key: str, payload: bytes, reply: Reply) -> None:
         me = self.node_id if self.node_id is not None else -1
-        if self._hub.verifier is None:
-            reply(self._hub.seal_ack(Ack("", me, False, "no fleet key configured")))
+        if self._hub.command_verifier is None:
+            reply(self._hub.seal_ack(Ack("", me, False, "no ground-station key configured")))
             return
         try:
-            body = self._hub.verifier.open(payload)
+            body = self._hub.command_verifier.open(payload)
         except Rejected as r:
             self._hub.refuse(r.reason, key)
             reply(self._hub.seal_ack(Ack("", me, False, r.reason)))
@@ -275,10 +281,12 @@ class GossipNode:
 
     async def command(self, cmd: Command, timeout_s: float | None = None) -> Ack:
         """Send ``cmd`` to its target and return the verified Ack (NoAnswer on deadline)."""
-        if self._hub.signer is None or self._hub.verifier is None:
-            raise GossipError("no fleet key configured: commands cannot be signed")
+        if self._hub.command_signer is None:
+            raise GossipError("no ground-station private key: commands cannot be signed")
+        if self._hub.verifier is None:
+            raise GossipError("no fleet key configured: answers cannot be verified")
         timeout_s = timeout_s or self._settings.command_timeout_s
-        payload = self._hub.signer.seal(encode(cmd))
+        payload = self._hub.command_signer.seal(encode(cmd))
         replies = await self._transport.query(self.keys.cmd(cmd.target), payload, timeout_s)
         for data in replies:
             try:
