@@ -17,6 +17,7 @@ import gc
 import logging
 import signal
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import msgspec
 
@@ -25,8 +26,16 @@ from swarmctl.agent.phases import AIRBORNE, Phase
 from swarmctl.agent.runtime import Agent
 from swarmctl.config import Config
 from swarmctl.gossip.hub import GossipHub
+from swarmctl.gossip.keyfiles import write_file
 from swarmctl.gossip.node import GossipNode
-from swarmctl.gossip.session import SessionError, ZenohOptions, fleet_key, fleet_of
+from swarmctl.gossip.session import (
+    SessionError,
+    ZenohOptions,
+    check_unsigned_states,
+    command_key,
+    fleet_key,
+    fleet_of,
+)
 from swarmctl.gossip.transport import Transport
 from swarmctl.vehicle.link import open_link
 from swarmctl.vehicle.settings import LinkSettings
@@ -82,6 +91,8 @@ async def start_agents(
     if len(set(ids)) != len(ids):
         raise LaunchError("agent ids repeat: each agent needs an id of its own")
     key, settings, fleet = fleet_key(config), link_settings(config), fleet_of(config)
+    commands = command_key(config, private=False)  # drones verify, never sign, commands
+    check_unsigned_states(config, zenoh)
     warm_up(config.flown_params(), config.field_box())
     try:
         links = [open_link(vehicle, settings) for vehicle in vehicles]
@@ -90,7 +101,9 @@ async def start_agents(
     transport: Transport = await zenoh.open(batched=len(ids) > 1)  # one alone: callbacks
     if wrap is not None:
         transport = wrap(transport)
-    hub = GossipHub(transport, config.gossip, key, fleet_size=fleet.size)
+    hub = GossipHub(transport, config.gossip, key, fleet_size=fleet.size, commands=commands)
+    public = Path(fleet.command_key_file)  # a rotated key is kept where the old one was
+    hub.keep_command_key = lambda new: write_file(public, new.public_text(), 0o644)
     agents: list[Agent] = []
     try:
         for node_id, link, vehicle in zip(ids, links, vehicles, strict=True):

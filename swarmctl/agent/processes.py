@@ -30,7 +30,13 @@ from typing import Any
 
 from swarmctl.agent.launch import AgentsFailed, LaunchError, link_settings
 from swarmctl.config import Config
-from swarmctl.gossip.session import SessionError, ZenohOptions, fleet_key
+from swarmctl.gossip.session import (
+    SessionError,
+    ZenohOptions,
+    check_unsigned_states,
+    command_key,
+    fleet_key,
+)
 from swarmctl.vehicle.link import open_link
 
 _log = logging.getLogger(__name__)
@@ -132,6 +138,8 @@ def launch_processes(
 ) -> None:
     """Run the agents in ``processes`` child processes until SIGINT/SIGTERM."""
     fleet_key(config)  # what the operator can get wrong, checked before anything starts
+    command_key(config, private=False)
+    check_unsigned_states(config, zenoh)
     settings = link_settings(config)
     try:
         for vehicle in vehicles:

@@ -19,11 +19,16 @@ NonNegative = Annotated[float, Meta(ge=0)]
 
 
 class FleetSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """The fleet as a whole: one frame, one key, one size."""
+    """The fleet as a whole: one frame, its keys (``swarmctl keys init DIR`` writes them),
+    one size. Relative key paths are from the config file."""
 
     origin: tuple[float, float, float]  # lat_deg, lon_deg, alt_m AMSL of the swarm frame's (0, 0)
-    key_file: str  # the fleet's HMAC key (hex); relative paths are from the config file
+    key_file: str  # the fleet's HMAC key (hex): states, beacons, detections, Acks
     size: Annotated[int, Meta(ge=1, le=100_000)]  # drones in the fleet (sharding, isolation)
+    # the ground station's Ed25519 command key: its public half, which every drone holds
+    # to verify commands, and its private half, which only ground stations hold
+    command_key_file: str = "gcs.pub"
+    command_secret_file: str = "gcs.key"
 
     def __post_init__(self) -> None:
         GeoOrigin(*self.origin).check()
@@ -33,10 +38,14 @@ class FleetSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         return GeoOrigin(*self.origin)
 
     def resolved(self, config_dir: Path) -> FleetSettings:
-        path = Path(self.key_file).expanduser()
-        if not path.is_absolute():
-            path = config_dir / path
-        return msgspec.structs.replace(self, key_file=str(path))
+        def under(name: str) -> str:
+            path = Path(name).expanduser()
+            return str(path if path.is_absolute() else config_dir / path)
+
+        return msgspec.structs.replace(
+            self, key_file=under(self.key_file), command_key_file=under(self.command_key_file),
+            command_secret_file=under(self.command_secret_file),
+        )  # fmt: skip
 
 
 class AgentSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -55,9 +55,11 @@ class Context:
         job: Callable[..., Awaitable[T]],
         before_start: Callable[..., None] | None = None,
         key_optional: bool = False,
+        commanding: bool = False,
     ) -> T:
         """Open a ground station, let it hear the swarm, run ``job(station)``, close
-        (``gcs.session.ground_station``)."""
+        (``gcs.session.ground_station``); ``commanding``: it must hold the ground
+        station's private key."""
         from swarmctl.gcs.session import ground_station
         from swarmctl.gcs.station import CommandFailed
         from swarmctl.gossip.session import SessionError, ZenohOptions
@@ -66,7 +68,9 @@ class Context:
         zenoh = ZenohOptions(self.zenoh_file, self.mode, connect)
 
         async def main() -> T:
-            async with ground_station(self.config, zenoh, before_start, key_optional) as station:
+            async with ground_station(
+                self.config, zenoh, before_start, key_optional, commanding
+            ) as station:
                 return await job(station)
 
         try:
@@ -151,7 +155,7 @@ def relocate(ctx: Context, channel: int, to_xy: str | None, to_latlon: str | Non
         origin = ctx.config.fleet.geo_origin
         e, n, _ = geodetic_to_enu(lat, lon, origin.alt_m, origin)
         target = (e, n)
-    _report(ctx.run(lambda s: s.relocate(channel, target)))
+    _report(ctx.run(lambda s: s.relocate(channel, target), commanding=True))
 
 
 @gcs.command()
@@ -162,7 +166,7 @@ def relocate(ctx: Context, channel: int, to_xy: str | None, to_latlon: str | Non
 def split(ctx: Context, channel: int, area: str, count: int) -> None:
     """Split COUNT drones off a network toward a new site (Algorithm 1, all-or-nothing)."""
     site = point(area, "--area")
-    _report(ctx.run(lambda s: s.split(channel, site, count)))
+    _report(ctx.run(lambda s: s.split(channel, site, count), commanding=True))
 
 
 @gcs.command()
@@ -171,7 +175,7 @@ def split(ctx: Context, channel: int, area: str, count: int) -> None:
 @click.pass_obj
 def merge(ctx: Context, src: int, dst: int) -> None:
     """Merge a network into another: its drones re-form around the other's root."""
-    _report(ctx.run(lambda s: s.merge(src, dst)))
+    _report(ctx.run(lambda s: s.merge(src, dst), commanding=True))
 
 
 def _flight_command(action: Action) -> click.Command:
@@ -181,7 +185,7 @@ def _flight_command(action: Action) -> click.Command:
     def command(ctx: Context, channel: int | None, everyone: bool) -> None:
         if (channel is None) == (not everyone):
             raise UserError("give exactly one of --channel K and --all")
-        _report(ctx.run(lambda s: s.broadcast(action, channel)))
+        _report(ctx.run(lambda s: s.broadcast(action, channel), commanding=True))
 
     command.__doc__ = f"{action.value.upper()} every drone of a channel (or all)."
     return gcs.command(name=action.value)(command)
@@ -304,7 +308,8 @@ def web(
         return
 
     async def job(station):
-        why = "--read-only" if read_only else None if station.node.signs else "no fleet key"
+        key = None if station.node.signs else "no ground-station key (fleet.command_secret_file)"
+        why = "--read-only" if read_only else key
         await serve(map_run.live_server(station, ctx.config, token, why))
 
     with contextlib.suppress(KeyboardInterrupt):

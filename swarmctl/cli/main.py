@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import click
 
-from swarmctl.cli import demo, flying, ground, simulation
+from swarmctl.cli import demo, flying, ground, keys, simulation
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -22,6 +22,7 @@ for _module in (simulation, flying, demo):
     for _command in _module.COMMANDS:
         cli.add_command(_command)
 cli.add_command(ground.gcs)
+cli.add_command(keys.keys)
 
 
 def main() -> None:

@@ -12,12 +12,10 @@ import asyncio
 import contextlib
 import functools
 import random
-import secrets
 import socket
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -31,9 +29,10 @@ from swarmctl.agent.runtime import Agent
 from swarmctl.config import Config
 from swarmctl.geo import enu_to_geodetic
 from swarmctl.gossip.faulty import FaultyTransport, GossipFaults
+from swarmctl.gossip.keyfiles import init_keys
 from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.router import router_config
-from swarmctl.gossip.security import FleetKey
+from swarmctl.gossip.security import CommandKey, FleetKey
 from swarmctl.gossip.session import ZenohOptions
 
 CLOSE_TIMEOUT_S = 10.0
@@ -123,10 +122,11 @@ class LocalFleet:
         if self.config.fleet is None:
             raise ValueError("config has no fleet section")
         self._tmp = tempfile.TemporaryDirectory(prefix="swarmctl-fleet-")
-        key_file = Path(self._tmp.name) / "fleet.key"
-        key_file.write_text(secrets.token_hex(32))
-        key_file.chmod(0o600)
-        fleet = msgspec.structs.replace(self.config.fleet, key_file=str(key_file), size=self.count)
+        keys = init_keys(self._tmp.name)
+        fleet = msgspec.structs.replace(
+            self.config.fleet, key_file=str(keys.fleet), command_key_file=str(keys.public),
+            command_secret_file=str(keys.secret), size=self.count,
+        )  # fmt: skip
         self.config = msgspec.structs.replace(self.config, fleet=fleet)
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         await self.start_router()
@@ -150,8 +150,10 @@ class LocalFleet:
             asyncio.create_task(run_agent(a), name=f"agent {a.node_id}") for a in self.agents
         ]
         transport = await self.zenoh.open()
-        key = FleetKey.from_file(key_file)
-        self.observer = GossipNode(transport, self.config.gossip, key, None, fleet_size=self.count)
+        self.observer = GossipNode(
+            transport, self.config.gossip, FleetKey.from_file(keys.fleet), None,
+            fleet_size=self.count, commands=CommandKey.from_file(keys.secret, private=True),
+        )  # fmt: skip
         await self.observer.start()
 
     @property

@@ -32,10 +32,15 @@ from swarmctl.gossip.messages import (
     in_network,
 )
 from swarmctl.gossip.node import GossipNode, NoAnswer
+from swarmctl.gossip.security import CommandKey
 
 
 class CommandFailed(Exception):
     """A command the swarm refused or did not answer (one line, names the drones)."""
+
+
+class RotationIncomplete(CommandFailed):
+    """A key rotation failed and some drones could not be put back: they hold the new key."""
 
 
 @dataclass
@@ -209,6 +214,37 @@ class GroundStation:
         out = await self.send_all(self.targets(src), Action.MERGE_INTO, channel=dst)
         out.detail = detail
         return out
+
+    async def rotate_key(self, old: CommandKey, new: CommandKey) -> Outcome:
+        """Hand every drone heard the ground station's new command key, signed by ``old``
+        (the one this station signs with). All or nothing: a drone that does not take it
+        is reported and every drone that did is put back on ``old`` (signed by ``new``),
+        so that no drone is left on a key this station does not sign with."""
+        targets = self.targets(None)
+        if not targets:
+            raise CommandFailed("rotate: no drone of the fleet is heard")
+        acks = (await self.send_all(targets, Action.ROTATE_KEY, key=new.public_text())).acks
+        self.node.sign_commands_with(new)
+        # a drone whose process took it already (one hub for its agents) answers the old
+        # key's command "wrong key": asked again, signed by the new one
+        again = [n for n, a in acks.items() if not a.ok and a.reason == "wrong key"]
+        if again:
+            acks |= (await self.send_all(again, Action.ROTATE_KEY, key=new.public_text())).acks
+        failed = sorted(n for n, a in acks.items() if not a.ok)
+        if not failed:
+            return Outcome("rotate", acks, f"ground-station key {old.key_id} -> {new.key_id}")
+        reasons = "; ".join(f"{n}: {acks[n].reason}" for n in failed)
+        took = [n for n, a in acks.items() if a.ok]
+        back = await asyncio.shield(self.send_all(took, Action.ROTATE_KEY, key=old.public_text()))
+        self.node.sign_commands_with(old)
+        # "wrong key" to a command signed by the new key: that drone is on the old one
+        # already (its process's hub was put back by another of its agents)
+        if stuck := [n for n, a in back.acks.items() if not a.ok and a.reason != "wrong key"]:
+            raise RotationIncomplete(
+                f"rotate failed ({reasons}) and the rollback is incomplete: drones {stuck} "
+                f"hold the new key {new.key_id}"
+            )
+        raise CommandFailed(f"rotate rolled back: drones {failed} did not take it ({reasons})")
 
     def _gap(self, src: int, dst: int) -> float:
         """Shortest distance between a flying drone of ``src`` and one of ``dst``."""

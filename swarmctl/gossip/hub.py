@@ -85,6 +85,9 @@ class GossipHub:
         can_sign = commands is not None and commands.private is not None
         self.command_signer = CommandSigner(commands, clock) if can_sign else None
         self.command_verifier = CommandVerifier(commands, clock, window) if commands else None
+        # a drone keeps a rotated ground-station key where it found the old one (the agent
+        # launcher sets this: the config's fleet.command_key_file)
+        self.keep_command_key: Callable[[CommandKey], None] | None = None
         self.states: dict[int, tuple[float, NodeState]] = {}  # id -> (heard at, state)
         self._beacons: dict[int, tuple[float, RootBeacon]] = {}  # channel -> ...
         self.alive: set[int] = set()
@@ -181,6 +184,15 @@ class GossipHub:
         return entry
 
     # --- receiving ---------------------------------------------------------------------
+    def rotate_command_key(self, new: CommandKey) -> None:
+        """The ground station's new public key, its rotation verified: kept first (a
+        restart must verify with it too), then used for every node of this process."""
+        if self.command_verifier is None:
+            raise GossipError("no ground-station key to rotate")
+        if self.keep_command_key is not None:
+            self.keep_command_key(new.verifying())
+        self.command_verifier.key = new.verifying()
+
     def seal(self, body: bytes, always: bool = False) -> bytes:
         """``body`` signed with the fleet key (states and detections only when
         ``sign_states``; beacons, which move the swarm, ``always``)."""

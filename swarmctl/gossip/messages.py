@@ -45,6 +45,9 @@ class Action(enum.StrEnum):
     RESUME = "resume"
     LAND = "land"
     RTL = "rtl"
+    # the ground station's new command key (``key``, its public half), signed by the one
+    # it replaces: handled by the drone's gossip node, never by its flight decisions
+    ROTATE_KEY = "rotate_key"
 
 
 class _Message(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
@@ -108,6 +111,7 @@ class Command(_Message, tag="cmd.1"):
     t: float  # issue time (s)
     point: Vec2 | None = None  # relocate
     channel: NodeId | None = None  # set_channel, merge_into
+    key: str | None = None  # rotate_key: the new public key (hex)
 
 
 class Ack(_Message, tag="ack.1"):
@@ -240,7 +244,7 @@ def sane(msg: Message) -> bool:
     if isinstance(msg, Command):
         return (
             -t <= msg.t <= t and (msg.point is None or _in(msg.point, m))
-            and 0 < len(msg.id) <= MAX_TEXT
+            and 0 < len(msg.id) <= MAX_TEXT and (msg.key is None or len(msg.key) <= MAX_TEXT)
         )  # fmt: skip
     if isinstance(msg, Detection):
         return (

@@ -19,6 +19,7 @@ from swarmctl.gossip.hub import GossipError, GossipHub
 from swarmctl.gossip.keys import Cell
 from swarmctl.gossip.messages import (
     Ack,
+    Action,
     Command,
     ControlTrace,
     Detection,
@@ -28,7 +29,7 @@ from swarmctl.gossip.messages import (
     encode,
     sane,
 )
-from swarmctl.gossip.security import CommandKey, FleetKey, Rejected
+from swarmctl.gossip.security import CommandKey, CommandSigner, FleetKey, Rejected
 from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import Handle, Reply, Transport
 
@@ -193,6 +194,10 @@ class GossipNode:
         """It holds the ground station's private key (it can sign commands)."""
         return self._hub.command_signer is not None
 
+    def sign_commands_with(self, key: CommandKey) -> None:
+        """Sign the commands sent from now on with ``key`` (a rotation's new one)."""
+        self._hub.command_signer = CommandSigner(key, self._clock)
+
     @property
     def alive(self) -> frozenset[int]:
         """Nodes whose liveliness token is present (their session is up)."""
@@ -258,12 +263,34 @@ class GossipNode:
             self._hub.refuse("mismatched", key)
             reply(self._hub.seal_ack(Ack(cmd.id, me, False, f"command is for node {cmd.target}")))
             return
+        if cmd.action is Action.ROTATE_KEY:
+            reply(self._hub.seal_ack(self._answer(cmd, self._rotate(cmd))))
+            return
         if self._handler is None:
             reply(self._hub.seal_ack(Ack(cmd.id, me, False, "not accepting commands")))
             return
         task = asyncio.get_running_loop().create_task(self._handle(cmd, reply))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+
+    def _rotate(self, cmd: Command) -> Ack:
+        """The ground station's key replaced by the new one this command (signed by the
+        current one) names."""
+        me = self.node_id if self.node_id is not None else -1
+        try:
+            new = CommandKey.from_public_text(cmd.key or "")
+            self._hub.rotate_command_key(new)
+        except (ValueError, OSError, GossipError) as err:
+            return Ack(cmd.id, me, False, f"key not rotated: {err}")
+        _log.warning("node %s: ground-station key rotated to %s", me, new.key_id)
+        return Ack(cmd.id, me, True, f"ground-station key now {new.key_id}")
+
+    def _answer(self, cmd: Command, ack: Ack) -> Ack:
+        """``ack`` remembered for ``cmd``'s id: a repeat gets it again, nothing is redone."""
+        self._answered[cmd.id] = ack
+        while len(self._answered) > 4096:
+            self._answered.popitem(last=False)
+        return ack
 
     async def _handle(self, cmd: Command, reply: Reply) -> None:
         me = self.node_id if self.node_id is not None else -1
@@ -274,10 +301,7 @@ class GossipNode:
             ack = Ack(cmd.id, me, False, f"failed: {type(err).__name__}: {err}")
         if ack.command_id != cmd.id or ack.node != me:
             ack = Ack(cmd.id, me, ack.ok, ack.reason)
-        self._answered[cmd.id] = ack
-        while len(self._answered) > 4096:
-            self._answered.popitem(last=False)
-        reply(self._hub.seal_ack(ack))
+        reply(self._hub.seal_ack(self._answer(cmd, ack)))
 
     async def command(self, cmd: Command, timeout_s: float | None = None) -> Ack:
         """Send ``cmd`` to its target and return the verified Ack (NoAnswer on deadline)."""

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from swarmctl.gossip.router import RECONNECT
-from swarmctl.gossip.security import FleetKey
+from swarmctl.gossip.security import CommandKey, FleetKey
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
 
 if TYPE_CHECKING:
@@ -35,6 +35,15 @@ class ZenohOptions:
     mode: str | None = None  # peer / client; None: the file's (peer if no file)
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
+
+    def loopback_only(self) -> bool:
+        """Every endpoint named is on loopback and nothing else may be reached (no file:
+        a file's endpoints and scouting are not judged here)."""
+        if self.file or not (self.listen or self.mode == "client"):
+            return False  # a peer with no listen endpoint listens on every interface
+        hosts = [e.partition("/")[2].split("#")[0].rpartition(":")[0].strip("[]")
+                 for e in (*self.connect, *self.listen)]  # fmt: skip
+        return all(h in ("127.0.0.1", "::1", "localhost") for h in hosts)
 
     def fixed_listen(self) -> list[str]:
         """The listen endpoints with a fixed port (one session only can bind each), from
@@ -79,3 +88,25 @@ def fleet_key(config: Config) -> FleetKey:
         return FleetKey.from_file(fleet_of(config).key_file)
     except ValueError as err:
         raise SessionError(str(err)) from None
+
+
+def command_key(config: Config, private: bool) -> CommandKey:
+    """The ground station's command key from the config's files: its private half (a
+    ground station that commands) or its public half (a drone); one line if not usable."""
+    fleet = fleet_of(config)
+    path = fleet.command_secret_file if private else fleet.command_key_file
+    try:
+        return CommandKey.from_file(path, private)
+    except ValueError as err:
+        raise SessionError(f"{err} (swarmctl keys init DIR writes the fleet's keys)") from None
+
+
+def check_unsigned_states(config: Config, zenoh: ZenohOptions) -> None:
+    """``gossip.sign_states: false`` only on loopback: unsigned states from a radio network
+    would let anyone in range steer the separation and the forces."""
+    if config.gossip.sign_states or zenoh.loopback_only():
+        return
+    raise SessionError(
+        "gossip.sign_states: false is allowed only on loopback (every zenoh endpoint on "
+        "127.0.0.1 or ::1, no zenoh file)"
+    )

@@ -26,6 +26,7 @@ from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import FleetKey
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport
 from tests import virtual_time
+from tests.keys import DRONES, GCS
 
 pytestmark = pytest.mark.timeout(30)
 KEY = FleetKey(b"s" * 32)
@@ -127,10 +128,12 @@ async def fleet_of(drones: dict[int, Drone]) -> AsyncIterator[Fleet]:
     bus = MemoryBus()
     shift = [0.0]
     ground = GossipNode(
-        MemoryTransport(bus), CONFIG.gossip, KEY, node_id=None, clock=lambda: time.time() + shift[0]
-    )
+        MemoryTransport(bus), CONFIG.gossip, KEY, node_id=None,
+        clock=lambda: time.time() + shift[0], commands=GCS,
+    )  # fmt: skip
     recorder = GossipNode(MemoryTransport(bus), CONFIG.gossip, KEY, node_id=None)
-    nodes = {i: GossipNode(MemoryTransport(bus), DRONE_GOSSIP, KEY, node_id=i) for i in drones}
+    nodes = {i: GossipNode(MemoryTransport(bus), DRONE_GOSSIP, KEY, node_id=i, commands=DRONES)
+             for i in drones}  # fmt: skip
     fleet = Fleet(GroundStation(ground, CONFIG), drones, nodes, [], [], shift)
     recorder.on_log(fleet.logged.append)
     for node in (ground, recorder, *nodes.values()):

@@ -14,6 +14,7 @@ from swarmctl.gossip.security import FleetKey, Signer
 from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport
 from tests import virtual_time
+from tests.keys import DRONES, GCS
 
 KEY = FleetKey(b"f" * 32)
 SETTINGS = GossipSettings(fleet="faulty")
@@ -83,7 +84,7 @@ def test_a_lost_command_is_not_answered_and_the_sender_times_out():
         bus = MemoryBus()
         faults = GossipFaults(loss=1.0)
         drone = GossipNode(FaultyTransport(MemoryTransport(bus), faults, node=1), SETTINGS, KEY,
-                           node_id=1)  # fmt: skip
+                           node_id=1, commands=DRONES)  # fmt: skip
         await drone.start()
         answered = []
 
@@ -92,7 +93,7 @@ def test_a_lost_command_is_not_answered_and_the_sender_times_out():
             return Ack(cmd.id, 1, True, "ok")
 
         drone.serve_commands(handle)
-        ground = GossipNode(MemoryTransport(bus), SETTINGS, KEY, None)
+        ground = GossipNode(MemoryTransport(bus), SETTINGS, KEY, None, commands=GCS)
         await ground.start()
         cmd = Command("c-1", 1, Action.HOLD, time.time())
         with pytest.raises(NoAnswer):
