@@ -8,7 +8,7 @@
 Everything runs as separate processes, as on a drone: a Zenoh router (``swarmctl router``
 on a free 127.0.0.1 port), one sitl_mock vehicle (``python -m sitl_mock``, position
 estimate usable at once: ``--ekf-settle 0``, so the time measured is the agent's own) and
-``swarmctl agent`` (client of the router, configs/live.yaml next to a fresh fleet key,
+``swarmctl agent`` (client of the router, configs/live.yaml next to fresh fleet keys,
 ``fleet.size=1``, ``--log-json``). The agent's phases are read from its JSON log lines.
 
   * start-up: from just before exec to the agent's ``phase ... new=on_ground`` line, with
@@ -42,7 +42,6 @@ import itertools
 import json
 import os
 import re
-import secrets
 import shutil
 import signal
 import statistics
@@ -239,10 +238,9 @@ class Rig:
     def __init__(self, personality: str, folder: Path) -> None:
         from swarmctl.config import load_config
         from swarmctl.demo.local_fleet import free_port, mock_origin
+        from swarmctl.gossip.keyfiles import init_keys
 
-        key = folder / "fleet.key"
-        key.write_text(secrets.token_hex(32))
-        key.chmod(0o600)
+        init_keys(folder)  # fleet.key, gcs.key, gcs.pub next to the config
         self.config = folder / "live.yaml"
         self.config.write_text(LIVE.read_text())
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -354,8 +352,9 @@ def probe(port: int, endpoint: str, config_path: str) -> dict[str, tuple[float, 
     overrides = ("agent.auto_takeoff=false", "fleet.size=1")
     config = load(Path(config_path), overrides, live=True)
     session.fleet_key(config)  # read and checked, as start_agents does
+    session.command_key(config, private=False)
     launch.link_settings(config)
-    t["config and fleet key"] = time.perf_counter()
+    t["config and keys"] = time.perf_counter()
     warm_up(config.flown_params(), config.field_box())
     t["warm_up (numba kernels)"] = time.perf_counter()
 

@@ -32,7 +32,6 @@ import contextlib
 import json
 import os
 import re
-import secrets
 import signal
 import statistics
 import subprocess
@@ -119,15 +118,15 @@ async def child(size: int, processes: int | None, window: float, deadline: float
     from swarmctl.config import load_config
     from swarmctl.demo.local_fleet import consecutive_udp_ports, free_port, grid_extent, mock_origin
     from swarmctl.gossip.hub import GossipHub
+    from swarmctl.gossip.keyfiles import init_keys
     from swarmctl.gossip.node import GossipNode
     from swarmctl.gossip.security import FleetKey
     from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
 
     tmp = tempfile.TemporaryDirectory(prefix="live-fleet-")
-    key_file = Path(tmp.name) / "fleet.key"
-    key_file.write_text(secrets.token_hex(32))
-    key_file.chmod(0o600)
-    sets = {**overrides(size), "fleet.key_file": str(key_file)}
+    keys = init_keys(tmp.name)
+    sets = {**overrides(size), "fleet.key_file": str(keys.fleet),
+            "fleet.command_key_file": str(keys.public)}  # fmt: skip
     cfg = load_config(CONFIG).with_overrides(sets)
     dt = cfg.vf_params().dt
     env = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -154,7 +153,7 @@ async def child(size: int, processes: int | None, window: float, deadline: float
     transport = await ZenohTransport.open(
         zenoh_config(mode="client", connect=[endpoint], multicast_scouting=False), batched=True
     )
-    hub = GossipHub(transport, cfg.gossip, FleetKey.from_file(key_file), fleet_size=size)
+    hub = GossipHub(transport, cfg.gossip, FleetKey.from_file(keys.fleet), fleet_size=size)
     observer = GossipNode.on(hub, None)
     traces: list[tuple[float, int, float]] = []  # (heard at, node, late_s)
     observer.on_trace(lambda tr: traces.append((time.monotonic(), tr.node, tr.late_s)))

@@ -81,7 +81,10 @@ baselines:
 
 fleet:
   origin: [47.3950, 8.5420, 488.0]   # lat, lon, alt AMSL of the field's south-west corner
-  key_file: fleet.key        # next to this file: openssl rand -hex 32 > configs/fleet.key
+  # the keys, next to this file: `swarmctl keys init configs` writes all three (docs/fleets.md)
+  key_file: fleet.key        # the fleet's HMAC key: every drone and ground station
+  command_key_file: gcs.pub  # the ground station's public key: every drone (verifies commands)
+  command_secret_file: gcs.key  # its private key: ground stations only (signs commands)
   size: 10
 
 agent:
@@ -105,6 +108,6 @@ link:
 gossip:
   fleet: live
   neighbour_timeout_s: 3.0
-  sign_states: true
+  sign_states: true          # states and detections signed (false: loopback only)
   sharding: auto
   cell_m: 120                # >= R_comm; coverage mode: >= two lattice steps (2 x 57 m)

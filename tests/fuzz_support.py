@@ -15,10 +15,12 @@ from collections.abc import Iterator, Mapping
 
 import msgspec
 
-from swarmctl.gossip.security import FleetKey, Signer
+from swarmctl.gossip.security import CommandSigner, FleetKey, Signer
+from tests.keys import GCS
 
 KEY = FleetKey(b"f" * 32)
 SEAL = Signer(KEY, time.time)
+COMMAND_SEAL = CommandSigner(GCS, time.time)
 NAN, INF = math.nan, math.inf
 
 # --- inputs tried and what was counted, per door ------------------------------------------
@@ -98,6 +100,11 @@ def encode_raw(fields: list[object]) -> bytes:
 def sealed(body: bytes) -> bytes:
     """Signed with the fleet key, as a fleet member's hub signs (fresh nonce and time)."""
     return SEAL.seal(body)
+
+
+def command_sealed(body: bytes) -> bytes:
+    """Signed with the ground station's command key, as its hub signs a command."""
+    return COMMAND_SEAL.seal(body)
 
 
 # --- values no drone could mean, per field ------------------------------------------------

@@ -80,3 +80,6 @@ def rotate(config_path, overrides, zenoh_file, connect, mode) -> None:
     os.replace(staged.secret, here.secret)
     os.replace(staged.public, here.public)
     click.echo(outcome.detail)
+    if len(outcome.acks) < fleet.size:  # the others never got it: they refuse the new key
+        click.echo(f"warning: {len(outcome.acks)} of fleet.size {fleet.size} drones were heard; "
+                   f"copy {here.public} to the others before they fly", err=True)  # fmt: skip

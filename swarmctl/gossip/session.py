@@ -43,7 +43,7 @@ class ZenohOptions:
             return False  # a peer with no listen endpoint listens on every interface
         hosts = [e.partition("/")[2].split("#")[0].rpartition(":")[0].strip("[]")
                  for e in (*self.connect, *self.listen)]  # fmt: skip
-        return all(h in ("127.0.0.1", "::1", "localhost") for h in hosts)
+        return bool(hosts) and all(h in ("127.0.0.1", "::1", "localhost") for h in hosts)
 
     def fixed_listen(self) -> list[str]:
         """The listen endpoints with a fixed port (one session only can bind each), from
@@ -98,7 +98,7 @@ def command_key(config: Config, private: bool) -> CommandKey:
     try:
         return CommandKey.from_file(path, private)
     except ValueError as err:
-        raise SessionError(f"{err} (swarmctl keys init DIR writes the fleet's keys)") from None
+        raise SessionError(f"{err}; swarmctl keys init DIR writes the keys") from None
 
 
 def check_unsigned_states(config: Config, zenoh: ZenohOptions) -> None:

@@ -22,6 +22,7 @@ from swarmctl.config import load_config
 from swarmctl.gossip.messages import Detection, NodeState, Role
 from swarmctl.recording.format import Recorder
 from tests.browser import REPO, chromium, click_world, drone_table, map_server, open_map, until
+from tests.keys import key_args
 from tests.live import Flight, flying
 
 pytestmark = pytest.mark.timeout(300)
@@ -185,7 +186,7 @@ def flight():
 def gcs_args(flight: Flight) -> list[str]:
     return [
         "--config", str(REPO / "configs/live.yaml"),
-        "--set", f"fleet.key_file={flight.fleet.config.fleet.key_file}",
+        *key_args(flight.fleet.config.fleet),
         "--set", f"fleet.size={N}", "--connect", flight.fleet.endpoint,
     ]  # fmt: skip
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 import os
-import secrets
 import signal
 import subprocess
 import sys
@@ -22,6 +21,7 @@ from sitl_mock.modes import Personality
 from sitl_mock.server import FleetThread, MockServer
 from swarmctl.config import load_config
 from swarmctl.demo.local_fleet import consecutive_udp_ports, free_port, mock_origin
+from swarmctl.gossip.keyfiles import init_keys
 from swarmctl.gossip.router import router_config
 
 pytestmark = pytest.mark.timeout(120)
@@ -40,10 +40,8 @@ def agent_command(config: Path, port: int, endpoint: str, *extra: str) -> list[s
 
 @pytest.fixture
 def live_config(tmp_path: Path) -> Path:
-    """configs/live.yaml next to a freshly made fleet key."""
-    key = tmp_path / "fleet.key"
-    key.write_text(secrets.token_hex(32))
-    key.chmod(0o600)
+    """configs/live.yaml next to freshly made fleet keys (``swarmctl keys init``)."""
+    init_keys(tmp_path)
     config = tmp_path / "live.yaml"
     config.write_text(LIVE.read_text())
     return config

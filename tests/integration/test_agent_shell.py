@@ -32,6 +32,7 @@ from swarmctl.gossip.transport import MemoryBus, MemoryTransport
 from swarmctl.vehicle.fake import FakeLink
 from swarmctl.vehicle.link import open_link
 from swarmctl.vehicle.types import FlightMode
+from tests.keys import DRONES, GCS
 
 pytestmark = pytest.mark.timeout(30)
 KEY = FleetKey(b"x" * 32)
@@ -82,14 +83,13 @@ async def flying(config: Config, vehicles: dict[int, str]) -> AsyncIterator[Flee
     """Agents ``{id: fake url}`` and a ground node on one bus; all stopped on the way out."""
     assert config.fleet is not None
     bus = MemoryBus()
-    ground = GossipNode(MemoryTransport(bus), config.gossip, KEY, node_id=None)
+    ground = GossipNode(MemoryTransport(bus), config.gossip, KEY, node_id=None, commands=GCS)
     await ground.start()
     agents = {}
     for node, url in vehicles.items():
         link = open_link(url, link_settings(config))
-        gossip = GossipNode(
-            MemoryTransport(bus), config.gossip, KEY, node, fleet_size=config.fleet.size
-        )
+        gossip = GossipNode(MemoryTransport(bus), config.gossip, KEY, node,
+                            fleet_size=config.fleet.size, commands=DRONES)  # fmt: skip
         agents[node] = Agent(node, link, gossip, config)
     fleet = Fleet(ground, agents)
     fleet.tasks = [asyncio.create_task(run_agent(a), name=f"agent {n}") for n, a in agents.items()]

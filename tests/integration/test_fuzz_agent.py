@@ -1,6 +1,7 @@
 """Hostile gossip against flying agents (issue 16, end to end): two agents on fake
 vehicles monitor while a fleet-key holder sends every bad value of every field
-(tests/fuzz_support.BAD) as states, beacons and commands. Their setpoints stay finite
+(tests/fuzz_support.BAD) as states and beacons, and the ground station's key holder as
+commands. Their setpoints stay finite
 and within S_max, no loop tick fails, and good commands still work afterwards.
 """
 
@@ -15,7 +16,16 @@ import pytest
 from swarmctl.gossip.messages import Action
 from swarmctl.gossip.security import Signer
 from swarmctl.gossip.transport import MemoryTransport
-from tests.fuzz_support import BAD, BUILD, encode_raw, increase, key_id, record, report
+from tests.fuzz_support import (
+    BAD,
+    BUILD,
+    command_sealed,
+    encode_raw,
+    increase,
+    key_id,
+    record,
+    report,
+)
 from tests.integration.test_agent_shell import BASE, KEY, flying, take_off, until
 
 pytestmark = pytest.mark.timeout(60)
@@ -49,7 +59,7 @@ def test_hostile_gossip_never_reaches_the_setpoints_and_commands_still_work():
                             base = {"channel": 0, "root": 0, "epoch": 10**6}
                         fields = BUILD[kind](**{**base, name: value})
                         if kind == "command":
-                            payload = SEAL.seal(encode_raw(fields))
+                            payload = command_sealed(encode_raw(fields))
                             replies = await stranger.query(hub.keys.cmd(1), payload, 1.0)
                             answered += len(replies)
                         else:

@@ -26,10 +26,11 @@ from swarmctl.gossip.messages import (
     encode,
 )
 from swarmctl.gossip.node import GossipNode, NoAnswer
-from swarmctl.gossip.security import FleetKey, Signer, Verifier
+from swarmctl.gossip.security import CommandKey, CommandSigner, FleetKey, Signer, Verifier
 from swarmctl.gossip.settings import GossipSettings
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport, Transport
 from swarmctl.gossip.zenoh_transport import ZenohTransport, zenoh_config
+from tests.keys import DRONES, GCS
 
 pytestmark = pytest.mark.timeout(60)
 FABRICS = pytest.mark.parametrize("fabric", ["memory", "zenoh"])
@@ -184,8 +185,8 @@ def test_command_round_trip_is_idempotent(fabric):
     async def main():
         async with transports(fabric, 2) as ts:
             gcs_t, drone_t = ts
-            drone = GossipNode(drone_t, SETTINGS, KEY, node_id=4)
-            gcs = GossipNode(gcs_t, SETTINGS, KEY, node_id=None)
+            drone = GossipNode(drone_t, SETTINGS, KEY, node_id=4, commands=DRONES)
+            gcs = GossipNode(gcs_t, SETTINGS, KEY, node_id=None, commands=GCS)
             calls: list[Command] = []
 
             async def handle(cmd: Command) -> Ack:
@@ -220,7 +221,7 @@ def test_refused_commands_name_their_reason(fabric):
     async def main():
         async with transports(fabric, 2) as ts:
             gcs_t, drone_t = ts
-            drone = GossipNode(drone_t, SETTINGS, KEY, node_id=4)
+            drone = GossipNode(drone_t, SETTINGS, KEY, node_id=4, commands=DRONES)
             calls: list[Command] = []
 
             async def handle(cmd: Command) -> Ack:
@@ -229,7 +230,7 @@ def test_refused_commands_name_their_reason(fabric):
 
             drone.serve_commands(handle)
             await drone.start((0.0, 0.0))
-            gcs = GossipNode(gcs_t, SETTINGS, KEY, node_id=None)
+            gcs = GossipNode(gcs_t, SETTINGS, KEY, node_id=None, commands=GCS)
             await gcs.start()
             await asyncio.sleep(0.3)
             key = gcs.keys.cmd(4)
@@ -242,27 +243,29 @@ def test_refused_commands_name_their_reason(fabric):
 
             cmd = Command("c-9", 4, Action.HOLD, time.time())
             body = encode(cmd)
+            signer = CommandSigner(GCS, time.time)
+            forged = bytearray(signer.seal(body))
+            forged[-1] ^= 1  # the signature's last bit
             cases = {
                 "unsigned": body,
-                "wrong key": Signer(FleetKey(b"x" * 32), time.time).seal(body),
-                "expired": Signer(KEY, lambda: time.time() - 60.0).seal(body),
+                # the fleet key is on every drone: a captured one must command nothing
+                "not signed by the ground station": Signer(KEY, time.time).seal(body),
+                "wrong key": CommandSigner(CommandKey.generate(), time.time).seal(body),
+                "bad signature": bytes(forged),
+                "expired": CommandSigner(GCS, lambda: time.time() - 60.0).seal(body),
             }
             for reason, payload in cases.items():
                 ack = await ask(payload)
                 assert not ack.ok and ack.reason == reason and ack.node == 4
-            sealed = Signer(KEY, time.time).seal(body)
+            sealed = signer.seal(body)
             assert (await ask(sealed)).ok
             again = await ask(sealed)  # the same bytes captured and sent again
             assert not again.ok and again.reason == "replayed"
-            wrong = Signer(KEY, time.time).seal(
-                encode(Command("c-10", 5, Action.HOLD, time.time()))
-            )
+            wrong = signer.seal(encode(Command("c-10", 5, Action.HOLD, time.time())))
             assert (await ask(wrong)).reason == "command is for node 5"
             assert [c.id for c in calls] == ["c-9"]
-            assert drone.counters["refused unsigned"] == 1
-            assert drone.counters["refused wrong key"] == 1
-            assert drone.counters["refused expired"] == 1
-            assert drone.counters["refused replayed"] == 1
+            for reason in [*cases, "replayed"]:
+                assert drone.counters[f"refused {reason}"] == 1, reason
             await gcs.close()
             await drone.close()
 

@@ -18,6 +18,7 @@ from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.security import Verifier
 from swarmctl.gossip.settings import GossipSettings
 from tests.integration.test_gossip import KEY, SETTINGS, heard, state, transports, until
+from tests.keys import DRONES, GCS
 
 pytestmark = pytest.mark.timeout(60)
 FABRICS = pytest.mark.parametrize("fabric", ["memory", "zenoh", "zenoh-batched"])
@@ -71,12 +72,12 @@ def test_agents_of_one_process_verify_each_state_once_and_all_hear_it(fabric):
 def test_each_agent_answers_its_own_commands_and_leaves_alone(fabric):
     async def main():
         async with transports(fabric, 2) as (shared_t, gcs_t):
-            hub = GossipHub(shared_t, SETTINGS, KEY)
+            hub = GossipHub(shared_t, SETTINGS, KEY, commands=DRONES)
             local = [GossipNode.on(hub, i) for i in range(3)]
             for node in local:
                 node.serve_commands(lambda c, me=node.node_id: _ack(c, me))
                 await node.start()
-            gcs = GossipNode(gcs_t, SETTINGS, KEY, node_id=None)
+            gcs = GossipNode(gcs_t, SETTINGS, KEY, node_id=None, commands=GCS)
             await gcs.start()
             await until(lambda: gcs.alive >= {0, 1, 2})
             for target in range(3):

@@ -18,7 +18,6 @@ import asyncio
 import contextlib
 import os
 import re
-import secrets
 import signal
 import subprocess
 import sys
@@ -42,8 +41,9 @@ from swarmctl.gcs.station import GroundStation
 from swarmctl.gossip.messages import Action
 from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.router import RECONNECT, RouterError, router_config
-from swarmctl.gossip.security import FleetKey
+from swarmctl.gossip.security import CommandKey, FleetKey
 from swarmctl.gossip.session import ZenohOptions
+from tests.keys import key_args, write_keys
 
 REPO = Path(__file__).resolve().parents[2]
 LIVE = REPO / "configs" / "live.yaml"
@@ -130,13 +130,7 @@ def one_network(agents: list[Agent], station: GroundStation) -> bool:
 
 # --- the fleet -------------------------------------------------------------------------
 def fleet_config(tmp: Path) -> Config:
-    key = tmp / "fleet.key"
-    key.write_text(secrets.token_hex(32))
-    key.chmod(0o600)
-    config = load_config(LIVE).with_overrides(OVERRIDES)
-    assert config.fleet is not None
-    fleet = msgspec.structs.replace(config.fleet, key_file=str(key), size=N)
-    return msgspec.structs.replace(config, fleet=fleet)
+    return load_config(LIVE).with_overrides({**OVERRIDES, **write_keys(tmp), "fleet.size": N})
 
 
 def client(*routers: str) -> ZenohOptions:
@@ -190,9 +184,10 @@ async def _fly_across_routers(tmp: Path) -> None:
             tasks += [asyncio.create_task(run_agent(x), name=f"agent {x.node_id}") for x in batch]
 
         assert config.fleet is not None
-        key_file = config.fleet.key_file
-        key = FleetKey.from_file(key_file)
-        observer = GossipNode(await client(b).open(), config.gossip, key, None, fleet_size=N)
+        key = FleetKey.from_file(config.fleet.key_file)
+        signing = CommandKey.from_file(config.fleet.command_secret_file, private=True)
+        observer = GossipNode(await client(b).open(), config.gossip, key, None, fleet_size=N,
+                              commands=signing)  # fmt: skip
         stack.push_async_callback(observer.close)
         await observer.start()
         station = GroundStation(observer, config)
@@ -206,7 +201,7 @@ async def _fly_across_routers(tmp: Path) -> None:
         assert observer.alive == set(range(N))
         assert (beacon := observer.beacon(0)) is not None and beacon.root == 0
         gcs = await asyncio.create_subprocess_exec(
-            *SWARMCTL, "gcs", "--config", str(LIVE), "--set", f"fleet.key_file={key_file}",
+            *SWARMCTL, "gcs", "--config", str(LIVE), *key_args(config.fleet),
             "--set", f"fleet.size={N}", "--connect", b, "resume", "--all",
             cwd=REPO, env=ENV, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
         )  # fmt: skip

@@ -12,7 +12,6 @@ import contextlib
 import json
 import math
 import os
-import secrets
 import socket
 import subprocess
 import sys
@@ -27,6 +26,7 @@ import numpy as np
 import yaml
 
 from swarmctl.geo import GeoOrigin, enu_to_geodetic, geodetic_to_enu
+from tests.keys import write_keys
 from tests.sitl.autopilots import Observer, Sample, _stop
 
 REPO = Path(__file__).resolve().parents[2]
@@ -49,14 +49,11 @@ def homes(count: int, spacing_m: float = 20.0) -> list[tuple[float, float, float
 
 
 def write_config(folder: Path, count: int, overrides: dict[str, object]) -> Path:
-    """configs/live.yaml for ``count`` drones, a fresh fleet key, and ``overrides``
+    """configs/live.yaml for ``count`` drones, fresh fleet keys, and ``overrides``
     (dotted keys)."""
     data = yaml.safe_load(LIVE.read_text())
-    key = folder / "fleet.key"
-    key.write_text(secrets.token_hex(32))
-    key.chmod(0o600)
-    data["fleet"].update({"key_file": str(key), "size": count})
-    for dotted, value in overrides.items():
+    data["fleet"]["size"] = count
+    for dotted, value in {**write_keys(folder), **overrides}.items():
         *path, last = dotted.split(".")
         node = data
         for part in path:

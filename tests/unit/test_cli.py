@@ -205,3 +205,23 @@ def test_sweep_names_a_broken_study_in_one_line(tmp_path):
     assert result.exit_code == 2
     assert result.output.startswith(f"Error: {bad}: sweep a, uav.count = 0: uav.count:")
     assert result.output.count("\n") == 1 and not (tmp_path / "o").exists()
+
+
+def test_keys_init_writes_the_fleets_keys_once_and_refuses_to_overwrite(tmp_path):
+    out = run("keys", "init", str(tmp_path / "k"))
+    assert out.exit_code == 0, out.output
+    assert sorted(p.name for p in (tmp_path / "k").iterdir()) == ["fleet.key", "gcs.key", "gcs.pub"]
+    assert "ground stations only" in out.output
+    again = run("keys", "init", str(tmp_path / "k"))
+    assert again.exit_code == 2 and again.output.count("\n") == 1
+    assert "already there; not overwriting" in again.output
+
+
+def test_an_agent_without_the_ground_stations_public_key_does_not_start(tmp_path):
+    (tmp_path / "fleet.key").write_text("ab" * 32)
+    (tmp_path / "fleet.key").chmod(0o600)
+    config = tmp_path / "live.yaml"
+    config.write_text(LIVE_YAML.read_text())
+    out = run("agent", "--id", "0", "--vehicle", "fake:", "--config", str(config))
+    assert out.exit_code == 2 and out.output.count("\n") == 1, out.output
+    assert "gcs.pub: cannot read the ground-station public key" in out.output

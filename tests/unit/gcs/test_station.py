@@ -20,10 +20,11 @@ from dataclasses import dataclass, field
 import pytest
 
 from swarmctl.config import load_config
-from swarmctl.gcs.station import CommandFailed, GroundStation
+from swarmctl.gcs.station import CommandFailed, GroundStation, RotationIncomplete
+from swarmctl.gossip.hub import GossipHub
 from swarmctl.gossip.messages import Ack, Action, Command, Flag, NodeState, Role
 from swarmctl.gossip.node import GossipNode
-from swarmctl.gossip.security import FleetKey
+from swarmctl.gossip.security import CommandKey, FleetKey
 from swarmctl.gossip.transport import MemoryBus, MemoryTransport
 from tests import virtual_time
 from tests.keys import DRONES, GCS
@@ -483,3 +484,88 @@ def test_send_logs_each_command_and_its_ack():
         assert f.logged.index(cmds[0]) < f.logged.index(acks[0])
 
     run(drones, body)
+
+
+# --- rotating the ground station's key ------------------------------------------------------
+def kept_by(nodes: dict[int, GossipNode], fail: dict[int, int] | None = None) -> dict[int, list]:
+    """Each drone's kept keys (what its launcher writes to fleet.command_key_file);
+    ``fail``: the drone's keeping fails from that call on (a full or read-only disk)."""
+    kept: dict[int, list] = {i: [] for i in nodes}
+    for i, node in nodes.items():
+
+        def keep(key, i=i) -> None:
+            if len(kept[i]) >= (fail or {}).get(i, 99):
+                raise OSError(28, "No space left on device")
+            kept[i].append(key.key_id)
+
+        node.hub.keep_command_key = keep
+    return kept
+
+
+def test_a_rotated_key_commands_every_drone_and_the_old_one_no_longer_does():
+    drones = {i: Drone((100.0 + 50 * i, 100.0)) for i in range(3)}
+
+    async def body(f: Fleet) -> None:
+        kept, new = kept_by(f.nodes), CommandKey.generate()
+        out = await f.gs.rotate_key(GCS, new)
+        assert out.ok and sorted(out.acks) == [0, 1, 2], out
+        assert kept == {i: [new.key_id] for i in range(3)}
+        assert (await f.gs.broadcast(Action.HOLD, None)).ok  # signed by the new key now
+        f.gs.node.sign_commands_with(GCS)  # a station, or a thief, with the old key
+        refused = await f.gs.broadcast(Action.LAND, None)
+        assert {a.reason for a in refused.acks.values()} == {"wrong key"}
+        assert [c.action for _, c in f.received] == [Action.HOLD] * 3
+
+    run(drones, body)
+
+
+def test_a_drone_that_cannot_keep_the_new_key_puts_every_drone_back_on_the_old_one():
+    drones = {i: Drone((100.0 + 50 * i, 100.0)) for i in range(3)}
+
+    async def body(f: Fleet) -> None:
+        kept, new = kept_by(f.nodes, fail={2: 0}), CommandKey.generate()
+        with pytest.raises(CommandFailed, match=r"rolled back: drones \[2\].*No space left"):
+            await f.gs.rotate_key(GCS, new)
+        assert kept == {0: [new.key_id, GCS.key_id], 1: [new.key_id, GCS.key_id], 2: []}
+        assert (await f.gs.broadcast(Action.HOLD, None)).ok  # the old key commands them all
+
+    run(drones, body)
+
+
+def test_a_rollback_that_does_not_reach_a_drone_is_reported_with_that_drone():
+    drones = {i: Drone((100.0 + 50 * i, 100.0)) for i in range(3)}
+
+    async def body(f: Fleet) -> None:
+        # drone 0 takes the new key and then cannot keep the old one back; drone 2 refuses
+        kept_by(f.nodes, fail={0: 1, 2: 0})
+        with pytest.raises(RotationIncomplete, match=r"drones \[0\] hold the new key"):
+            await f.gs.rotate_key(GCS, CommandKey.generate())
+
+    run(drones, body)
+
+
+def test_agents_sharing_one_hub_take_the_new_key_once_asked_again():
+    """``launch`` runs many agents on one hub: the first rotation it takes changes the
+    key for all of them, so the others' copies (signed by the old one) come back "wrong
+    key"; asked again with the new key, they answer ok."""
+
+    async def main() -> None:
+        bus = MemoryBus()
+        ground = GossipNode(MemoryTransport(bus), CONFIG.gossip, KEY, commands=GCS)
+        hub = GossipHub(MemoryTransport(bus), DRONE_GOSSIP, KEY, commands=DRONES)
+        agents = [GossipNode.on(hub, i) for i in range(3)]
+        for node in (ground, *agents):
+            await node.start()
+        await asyncio.sleep(DELIVER_S)
+        gs, new = GroundStation(ground, CONFIG), CommandKey.generate()
+        try:
+            out = await gs.rotate_key(GCS, new)
+            assert out.ok and sorted(out.acks) == [0, 1, 2], out
+            assert (
+                hub.command_verifier is not None and hub.command_verifier.key.key_id == new.key_id
+            )
+        finally:
+            for node in (*agents, ground):
+                await node.close()
+
+    virtual_time.run(main())

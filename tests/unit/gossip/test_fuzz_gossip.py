@@ -38,6 +38,7 @@ from tests.fuzz_support import (
     BUILD,
     KEY,
     ODD,
+    command_sealed,
     encode_raw,
     increase,
     key_id,
@@ -46,6 +47,7 @@ from tests.fuzz_support import (
     sealed,
     state,
 )
+from tests.keys import DRONES
 
 FUZZ = settings(max_examples=100, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
@@ -111,7 +113,7 @@ class Doors:
 async def doors() -> AsyncIterator[Doors]:
     loop = asyncio.get_running_loop()
     bus = MemoryBus()
-    nodes = {name: GossipNode(MemoryTransport(bus), s, KEY, node_id=i)
+    nodes = {name: GossipNode(MemoryTransport(bus), s, KEY, node_id=i, commands=DRONES)
              for i, (name, s) in zip((1, 5, 7), SETTINGS.items(), strict=True)}  # fmt: skip
     d = Doors(MemoryTransport(bus), {name: n.hub for name, n in nodes.items()})
     loop.set_exception_handler(lambda _loop, context: d.errors.append(context))
@@ -177,11 +179,12 @@ def test_random_bytes_at_every_door_are_refused_and_counted(payloads):
     async def test(d: Doors) -> None:
         before = d.counters()
         for data in payloads:
-            for seal in (bytes, sealed):  # raw, and signed afresh for each door
+            # raw, and signed afresh for each door (commands with the ground station's key)
+            for seal, command_seal in ((bytes, bytes), (sealed, command_sealed)):
                 for key, _ in DOORS.values():
                     await d.put(key(2), seal(data))
                 for node in (1, 5):
-                    answer = await d.ask(node, seal(data))
+                    answer = await d.ask(node, command_seal(data))
                     assert not answer.ok and answer.command_id == ""
                 await d.put(K.alive(2), seal(data))  # a payload on a token key: ignored
         after = d.counters()
@@ -226,7 +229,8 @@ def test_any_liveliness_token_name_is_harmless(tails):
 def damaged(draw: st.DrawFn) -> tuple[str, bytes, bytes]:
     """(kind, valid signed copy, its truncated and/or bit-flipped damage)."""
     kind = draw(st.sampled_from([*DOORS, "command"]))
-    good = sealed(encode_raw(BUILD[kind](1 if kind == "command" else 2)))
+    seal = command_sealed if kind == "command" else sealed
+    good = seal(encode_raw(BUILD[kind](1 if kind == "command" else 2)))
     data = bytearray(good)
     how = draw(st.sampled_from(["flip", "truncate", "both"]))
     for _ in range(draw(st.integers(1, 3)) if how != "truncate" else 0):
@@ -294,7 +298,7 @@ async def send(d: Doors, kind: str, fields: list[object], key_node: int | None =
     """Signed at its door (and raw, for the unsigned hub); a command: its answer."""
     body = encode_raw(fields)
     if kind == "command":
-        return await d.ask(1, sealed(body))
+        return await d.ask(1, command_sealed(body))
     node = key_id(kind, fields) if key_node is None else key_node
     key = DOORS[kind][0](node)
     await d.put(key, sealed(body))
@@ -356,7 +360,7 @@ def test_a_key_naming_another_node_is_refused_as_mismatched():
         for kind in ("state", "beacon", "detection", "trace"):
             await send(d, kind, BUILD[kind](3), key_node=2)  # the message says 3
         await send(d, "beacon", state(2), key_node=2)  # a state at a beacon's door
-        answer = await d.ask(1, sealed(encode_raw(BUILD["command"](2))))  # for node 2
+        answer = await d.ask(1, command_sealed(encode_raw(BUILD["command"](2))))  # for node 2
         assert not answer.ok and "for node 2" in answer.reason
         after = d.counters()
         for hub in d.hubs:
