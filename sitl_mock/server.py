@@ -1,9 +1,11 @@
 """Sockets and the event loop: one asyncio loop and one shared tick serve the whole fleet.
 
 Vehicle ``i`` binds ``127.0.0.1:base_port + i`` (``base_port = 0``: an ephemeral port each)
-and answers whoever last sent it a datagram, like a PX4 SITL ``udpin`` peer. Until some
-client has spoken it stays quiet, unless ``remote_base_port`` names where to send first
-(vehicle ``i`` then sends to ``127.0.0.1:remote_base_port + i``, like PX4 SITL does).
+and streams its telemetry to every client heard in the last PEER_TIMEOUT_S (an agent and,
+say, a second ground station, as an autopilot serves each of its links), answering each
+datagram to its sender. Until some client has spoken it stays quiet, unless
+``remote_base_port`` names where to send first (vehicle ``i`` then sends to
+``127.0.0.1:remote_base_port + i``, like PX4 SITL does).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -25,6 +28,7 @@ from sitl_mock.fleet import FleetConfig, FleetSim
 
 _log = logging.getLogger(__name__)
 HOST = "127.0.0.1"
+PEER_TIMEOUT_S = 10.0  # a peer silent this long is no longer sent telemetry
 Address = tuple[str, int]
 T = TypeVar("T")
 
@@ -71,8 +75,12 @@ class MockServer:
         self.links = [LinkFault() for _ in range(config.count)]
         self.faults = FaultInjector(self.fleet, self.links)
         self.base_port = base_port
-        self.peers: list[Address | None] = [
-            (HOST, remote_base_port + i) if remote_base_port else None for i in range(config.count)]
+        # who each vehicle talks to: its agent, and any other ground station or companion
+        # heard within PEER_TIMEOUT_S (a fixed remote port never expires), as an autopilot
+        # streams to each of its links
+        self.peers: list[dict[Address, float]] = [
+            {(HOST, remote_base_port + i): math.inf} if remote_base_port else {}
+            for i in range(config.count)]
         self.scenario = scenario
         self.stats = TickStats()
         self.socket_errors = 0
@@ -152,19 +160,24 @@ class MockServer:
                 self._internal_error("tick")
             stats.busy_s += self.clock() - start
 
-    def _send(self, index: int, frames: list[bytes]) -> None:
-        peer = self.peers[index]
+    def _send(self, index: int, frames: list[bytes], to: Address | None = None) -> None:
+        """``frames`` to every peer of the vehicle heard lately (``to``: that one only)."""
         link = self.links[index]
-        if peer is None or link.killed or not self._transports:
+        if link.killed or not self._transports:
             return
+        now = self.clock()
+        heard = self.peers[index]
+        for gone in [a for a, at in heard.items() if now - at > PEER_TIMEOUT_S]:
+            del heard[gone]
         transport = self._transports[index]
-        for frame in frames:
-            if link.loss and self.rng.random() < link.loss:
-                continue
-            if link.latency_s > 0 and self._loop is not None:
-                self._loop.call_later(link.latency_s, self._sendto, index, frame, peer)
-            else:
-                transport.sendto(frame, peer)
+        for peer in [to] if to is not None else list(heard):
+            for frame in frames:
+                if link.loss and self.rng.random() < link.loss:
+                    continue
+                if link.latency_s > 0 and self._loop is not None:
+                    self._loop.call_later(link.latency_s, self._sendto, index, frame, peer)
+                else:
+                    transport.sendto(frame, peer)
 
     def _sendto(self, index: int, frame: bytes, peer: Address) -> None:
         if index < len(self._transports):
@@ -175,15 +188,16 @@ class MockServer:
         link = self.links[index]
         if link.killed or (link.loss and self.rng.random() < link.loss):
             return
-        self.peers[index] = addr
+        heard = self.peers[index]
+        heard[addr] = max(heard.get(addr, -math.inf), self.clock())
         if link.latency_s > 0 and self._loop is not None:
-            self._loop.call_later(link.latency_s, self._process, index, data)
+            self._loop.call_later(link.latency_s, self._process, index, data, addr)
         else:
-            self._process(index, data)
+            self._process(index, data, addr)
 
-    def _process(self, index: int, data: bytes) -> None:
+    def _process(self, index: int, data: bytes, sender: Address) -> None:
         try:
-            self._send(index, self.fleet.receive(index, data, self.clock()))
+            self._send(index, self.fleet.receive(index, data, self.clock()), to=sender)
         except Exception:  # input must never take a vehicle down; count and log
             self._internal_error(f"datagram for vehicle {index}")
 

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -12,6 +16,11 @@ from swarmctl.config import Config, load_config
 # The first call of a numba kernel compiles it (seconds on a cold cache): never a deadline.
 settings.register_profile("swarmctl", deadline=None)
 settings.load_profile("swarmctl")
+
+# Agents record their custody of a drone under $XDG_STATE_HOME/swarmctl: in tests, a
+# folder of this session's (each xdist worker its own), never the user's, gone at exit.
+os.environ["XDG_STATE_HOME"] = _STATE = tempfile.mkdtemp(prefix="swarmctl-test-state-")
+atexit.register(shutil.rmtree, _STATE, ignore_errors=True)
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_YAML = REPO / "configs" / "paper.yaml"

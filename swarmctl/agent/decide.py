@@ -22,11 +22,11 @@ import logging
 import math
 from dataclasses import dataclass, field, replace
 
-from swarmctl.agent.phases import AIRBORNE, VF_PHASES, Phase
+from swarmctl.agent.phases import AIRBORNE, HANDS_OFF, VF_PHASES, Custody, Phase
 from swarmctl.agent.settings import AgentSettings
 from swarmctl.gossip.messages import Action as Ask
 from swarmctl.gossip.messages import Role
-from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
+from swarmctl.vehicle.types import FlightMode, LandedState, LossHold, Telemetry
 
 
 class Hold(enum.StrEnum):
@@ -36,11 +36,15 @@ class Hold(enum.StrEnum):
     ISOLATED = "isolated"
     TAKEOFF_FAILED = "takeoff failed"  # up, but its entry into velocity control failed
     LINK_RESTORED = "link restored"
-    AUTOPILOT_FAILSAFE = "autopilot failsafe"
+    STALLED = "own stall"  # the autopilot's offboard-loss hold that this agent's silence caused
 
 
 # holds the agent entered on its way (back) into velocity control: retried until it is in
-REJOIN_HOLDS = frozenset({Hold.TAKEOFF_FAILED, Hold.LINK_RESTORED, Hold.AUTOPILOT_FAILSAFE})
+REJOIN_HOLDS = frozenset({Hold.TAKEOFF_FAILED, Hold.LINK_RESTORED, Hold.STALLED})
+# a setpoint silence at least this fraction of the autopilot's loss timeout, just before it
+# left velocity control for its loss hold, is this agent's own stall (a 10 Hz stream is
+# never silent for a quarter of a second unless its process stalled)
+OWN_STALL = 0.5
 # the modes such a hold may show (the take-off's, the hold's, the one it is entering)
 ENTRY_MODES = frozenset({FlightMode.HOLD, FlightMode.GUIDED, FlightMode.TAKEOFF})
 
@@ -66,8 +70,12 @@ FLIGHT = {Ask.TAKEOFF: Op.TAKEOFF, Ask.HOLD: Op.HOLD, Ask.RESUME: Op.RESUME,
 # every phase change the agent makes, and why: docs/agent.md's diagram is this table
 TRANSITIONS: dict[tuple[Phase, Phase], str] = {
     (Phase.CONNECTING, Phase.ON_GROUND): "heartbeat, ready, on the ground",
-    (Phase.CONNECTING, Phase.JOINING): "ready, airborne in GUIDED/OFFBOARD or a hold: rejoin",
-    (Phase.CONNECTING, Phase.PILOT): "ready, airborne in a pilot's mode",
+    (Phase.CONNECTING, Phase.JOINING): "ready, airborne in GUIDED/OFFBOARD, or in a hold of"
+    " its own or the loss hold its death caused: rejoin",
+    (Phase.CONNECTING, Phase.HOLDING): "ready, airborne in the hold an operator commanded",
+    (Phase.CONNECTING, Phase.PILOT): "ready, airborne in a mode someone else chose",
+    (Phase.CONNECTING, Phase.AUTOPILOT_FAILSAFE): "ready, airborne, a failsafe of the"
+    " autopilot acting",
     (Phase.CONNECTING, Phase.RETURNING): "ready, airborne in an RTL",
     (Phase.CONNECTING, Phase.LANDING): "ready, airborne landing",
     (Phase.ON_GROUND, Phase.TAKING_OFF): "takeoff command or auto_takeoff",
@@ -81,21 +89,25 @@ TRANSITIONS: dict[tuple[Phase, Phase], str] = {
     (Phase.MONITORING, Phase.HOLDING): "hold command, isolated, autopilot failsafe",
     (Phase.HOLDING, Phase.JOINING): "resume, heard again, entry retried",
     (Phase.PILOT, Phase.JOINING): "resume command",
+    (Phase.AUTOPILOT_FAILSAFE, Phase.JOINING): "resume command",
     (Phase.RETURNING, Phase.JOINING): "resume command",
     (Phase.LANDING, Phase.JOINING): "resume command",
     (Phase.JOINING, Phase.LANDING): "land command, low battery after 3 refused RTLs",
     (Phase.MONITORING, Phase.LANDING): "land command, low battery after 3 refused RTLs",
     (Phase.HOLDING, Phase.LANDING): "land command, low battery after 3 refused RTLs",
     (Phase.PILOT, Phase.LANDING): "land command",
+    (Phase.AUTOPILOT_FAILSAFE, Phase.LANDING): "land command",
     (Phase.RETURNING, Phase.LANDING): "land command",
     (Phase.TAKING_OFF, Phase.LANDING): "land command, the autopilot lands during the take-off",
     (Phase.JOINING, Phase.RETURNING): "rtl command, low battery",
     (Phase.MONITORING, Phase.RETURNING): "rtl command, low battery",
     (Phase.HOLDING, Phase.RETURNING): "rtl command, low battery, isolated for rtl_timeout_s",
     (Phase.PILOT, Phase.RETURNING): "rtl command",
+    (Phase.AUTOPILOT_FAILSAFE, Phase.RETURNING): "rtl command",
     (Phase.LANDING, Phase.RETURNING): "rtl command",
     (Phase.TAKING_OFF, Phase.RETURNING): "rtl command, the autopilot's RTL during the take-off",
     (Phase.PILOT, Phase.HOLDING): "hold command",
+    (Phase.AUTOPILOT_FAILSAFE, Phase.HOLDING): "hold command",
     (Phase.RETURNING, Phase.HOLDING): "hold command",
     (Phase.LANDING, Phase.HOLDING): "hold command",
     (Phase.JOINING, Phase.PILOT): "mode changed by someone else",
@@ -103,13 +115,21 @@ TRANSITIONS: dict[tuple[Phase, Phase], str] = {
     (Phase.HOLDING, Phase.PILOT): "mode changed by someone else",
     (Phase.RETURNING, Phase.PILOT): "mode changed by someone else",
     (Phase.LANDING, Phase.PILOT): "mode changed by someone else",
+    **{(p, Phase.AUTOPILOT_FAILSAFE): "the autopilot's own failsafe chose the mode"
+       for p in (Phase.JOINING, Phase.MONITORING, Phase.TAKING_OFF, Phase.HOLDING,
+                 Phase.RETURNING, Phase.LANDING, Phase.PILOT)},
     **{(p, Phase.ON_GROUND): "disarmed on the ground" for p in Phase if p in AIRBORNE},
     # (connecting, the connect operation itself waits for the vehicle)
     **{(p, Phase.LINK_LOST): "vehicle silent" for p in Phase
        if p not in (Phase.LINK_LOST, Phase.CONNECTING)},
     (Phase.LINK_LOST, Phase.ON_GROUND): "heard again, on the ground",
-    (Phase.LINK_LOST, Phase.HOLDING): "heard again, in GUIDED/OFFBOARD or a hold: rejoin",
-    (Phase.LINK_LOST, Phase.PILOT): "heard again, in a pilot's mode",
+    (Phase.LINK_LOST, Phase.HOLDING): "heard again, in GUIDED/OFFBOARD or a hold of its own:"
+    " rejoin (a commanded one: it stays)",
+    (Phase.LINK_LOST, Phase.PILOT): "heard again, in a mode someone else chose",
+    (Phase.LINK_LOST, Phase.AUTOPILOT_FAILSAFE): "heard again, a failsafe of the autopilot"
+    " acting",
+    (Phase.AUTOPILOT_FAILSAFE, Phase.PILOT): "the autopilot's failsafe ended, someone else"
+    " flies it",
     (Phase.LINK_LOST, Phase.RETURNING): "heard again, in an RTL",
     (Phase.LINK_LOST, Phase.LANDING): "heard again, landing",
     (Phase.LINK_LOST, Phase.CONNECTING): "silent for link_release_s: a fresh link",
@@ -156,6 +176,9 @@ class AgentState:
     retry_at: float = -math.inf  # monotonic: no failsafe operation before this
     lost_at: float | None = None  # monotonic: the vehicle went silent
     back_at: float | None = None  # monotonic: heard again since
+    custody: Custody = Custody.NONE  # what it last did with the drone (the shell keeps it on disk)
+    loss: LossHold | None = None  # the autopilot's own hold when the setpoints stop
+    why: str = ""  # whose the drone is while hands off (PILOT, AUTOPILOT_FAILSAFE)
 
     @property
     def stopping(self) -> bool:
@@ -187,6 +210,19 @@ class Sense:
     root_lost: bool  # Membership.root_lost: the root is silent or leaving
     others_in_channel: bool  # members of its channel in the network, the lost root aside
     duplicate_id: bool = False  # another node announces this drone's id
+    silence_s: float = 0.0  # the setpoint stream's silence before the vehicle left it
+    notice: str = ""  # the autopilot's newest warning (why its failsafe acts)
+
+
+@dataclass(frozen=True)
+class Connection:
+    """What a connect learnt besides the vehicle's mode: what keeps the autopilot's own
+    failsafe from being as needed ('' when it is), where that failsafe leaves the drone,
+    and the custody the previous agent of this drone recorded (NONE: none of this boot)."""
+
+    failsafe: str = ""
+    loss: LossHold | None = None
+    custody: Custody = Custody.NONE
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -201,7 +237,7 @@ class OpDone:
     reason: str = ""
     cancelled: bool = False
     latest: Telemetry | None = None  # the vehicle as it was at the end
-    failsafe: str = ""  # a connect's: what is not as needed of the autopilot's failsafe
+    connection: Connection | None = None  # a connect's
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -334,14 +370,33 @@ def decide(state: AgentState, event: Input, rules: Rules) -> tuple[AgentState, l
 
 def _goto(state: AgentState, phase: Phase, mono: float, out: list[Do]) -> AgentState:
     if phase is state.phase:
-        return state
+        return _keep_custody(state)
     if (state.phase, phase) not in TRANSITIONS:  # a bug: said loudly, the phase kept
         out.append(Log(ILLEGAL, {"old": state.phase.value, "new": phase.value},
                        level=logging.ERROR))  # fmt: skip
         return state
     out.append(Log("phase", {"old": state.phase.value, "new": phase.value}))
     hold = state.hold if phase is Phase.HOLDING else None
-    return replace(state, phase=phase, phase_at=mono, hold=hold)
+    why = state.why if phase in HANDS_OFF else ""
+    return _keep_custody(replace(state, phase=phase, phase_at=mono, hold=hold, why=why))
+
+
+_CUSTODY = {
+    Phase.ON_GROUND: Custody.NONE, Phase.TAKING_OFF: Custody.STREAMING,
+    Phase.JOINING: Custody.STREAMING, Phase.MONITORING: Custody.STREAMING,
+    Phase.RETURNING: Custody.AUTO, Phase.LANDING: Custody.AUTO,
+    Phase.PILOT: Custody.RELEASED, Phase.AUTOPILOT_FAILSAFE: Custody.RELEASED,
+}  # fmt: skip
+
+
+def _keep_custody(state: AgentState) -> AgentState:
+    """The custody its phase says (unchanged while the vehicle is not heard)."""
+    if state.phase is Phase.HOLDING:
+        held = Custody.HELD_FOR_OPERATOR if state.hold is Hold.COMMAND else Custody.HELD
+        custody = held
+    else:
+        custody = _CUSTODY.get(state.phase, state.custody)
+    return state if custody is state.custody else replace(state, custody=custody)
 
 
 def _start(
@@ -397,13 +452,15 @@ def _sense(state: AgentState, s: Sense, rules: Rules, out: list[Do]) -> AgentSta
         state = replace(state, leaving=state.leaving and battery_low(tel, cfg))
         return _goto(state, Phase.ON_GROUND, s.mono, out)
     if taken_over(state, tel, s.streaming):
-        if chosen_by_failsafe(tel) and state.phase in VF_PHASES:
-            # the autopilot's offboard-loss failsafe (this agent stalled), not a pilot
-            out.append(Log("autopilot failsafe took the vehicle: taking it back",
-                           {"mode": tel.mode.value}))  # fmt: skip
-            return _adopt(state, tel, Hold.AUTOPILOT_FAILSAFE, s.mono, out)
-        out.append(Log("control lost: hands off until resume", {"mode": tel.mode.value}))
-        return _goto(state, Phase.PILOT, s.mono, out)  # someone else flies it: never fight
+        if state.phase in VF_PHASES and own_stall(state.loss, tel, s.silence_s):
+            # the autopilot's offboard-loss hold, caused by this agent's own silence
+            said = {"mode": tel.mode.value, "silent_s": round(s.silence_s, 2)}
+            out.append(Log("the autopilot held after this agent's silence: taking it back", said))
+            state = _goto(replace(state, hold=Hold.STALLED), Phase.HOLDING, s.mono, out)
+            return _start(state, Op.RESUME, s.mono, out)
+        return _hand_off(state, tel, s.notice, s.mono, out)  # someone else has it: never fight
+    if state.phase in HANDS_OFF and theirs(tel) is not state.phase:
+        return _hand_off(state, tel, s.notice, s.mono, out)  # a failsafe began or ended
     if s.mono < state.retry_at:
         return state
     state = _check_battery(state, tel, s, rules, out)
@@ -439,9 +496,9 @@ def taken_over(state: AgentState, tel: Telemetry, streaming: bool) -> bool:
     if state.phase in VF_PHASES:
         return not streaming
     if state.phase is Phase.HOLDING and state.hold in REJOIN_HOLDS:
-        # on its way into velocity control: where a take-off, a failed entry or the
-        # autopilot's failsafe left it (known limit: a pilot's hold looks the same)
-        return tel.mode not in ENTRY_MODES and not chosen_by_failsafe(tel)
+        # on its way into velocity control: where a take-off, a failed entry or its own
+        # stall left it (known limit: a pilot's hold in these few seconds looks the same)
+        return tel.mode not in ENTRY_MODES
     expected = {
         Phase.HOLDING: {FlightMode.HOLD},
         Phase.RETURNING: {FlightMode.RTL, FlightMode.LAND},
@@ -519,13 +576,42 @@ def _while_link_lost(state: AgentState, s: Sense, rules: Rules, out: list[Do]) -
 def _adopt(
     state: AgentState, tel: Telemetry | None, reason: Hold, mono: float, out: list[Do]
 ) -> AgentState:
-    """After the link came back (or a failsafe of the autopilot took the vehicle from a
-    live agent): rejoin, or follow what the vehicle does."""
-    phase = vehicle_phase(tel) if tel is not None else Phase.ON_GROUND
+    """The vehicle heard again after a silence: rejoin (holding meanwhile), or take it up
+    where ``found_phase`` says it is."""
+    phase = found_phase(tel, state.custody, state.loss) if tel is not None else Phase.ON_GROUND
     if phase is not None:
-        return _goto(state, phase, mono, out)
+        return _take_up(state, tel, phase, mono, out)
     state = _goto(replace(state, hold=reason), Phase.HOLDING, mono, out)
     return _start(state, Op.RESUME, mono, out)
+
+
+def _take_up(
+    state: AgentState, tel: Telemetry | None, phase: Phase, mono: float, out: list[Do]
+) -> AgentState:
+    """Follow a vehicle found in ``phase``: someone else's, the operator's hold, its RTL,
+    landing or the ground."""
+    if phase in HANDS_OFF and tel is not None:
+        return _hand_off(state, tel, "", mono, out, phase)
+    if phase is Phase.HOLDING:
+        out.append(Log("found in the hold an operator commanded: holding"))
+        return _goto(replace(state, hold=Hold.COMMAND), Phase.HOLDING, mono, out)
+    return _goto(state, phase, mono, out)
+
+
+def _hand_off(
+    state: AgentState, tel: Telemetry, notice: str, mono: float, out: list[Do],
+    phase: Phase | None = None,
+) -> AgentState:
+    """Someone else has the drone (``phase``, else by ``theirs``): hands off until an
+    operator's command, saying whose it is."""
+    phase = phase or theirs(tel)
+    if phase is Phase.AUTOPILOT_FAILSAFE:
+        why = notice or f"the autopilot's failsafe ({tel.mode.value})"
+    else:
+        why = f"{tel.mode.value} chosen by someone else"
+    out.append(Log("hands off until an operator's command", {"mode": tel.mode.value, "why": why},
+                   level=logging.WARNING))  # fmt: skip
+    return _goto(replace(state, why=why), phase, mono, out)
 
 
 # --- an operation ended ------------------------------------------------------------------
@@ -575,13 +661,16 @@ def _unsafe_takeoff(state: AgentState, rules: Rules, out: list[Do]) -> str | Non
 
 def _succeeded(state: AgentState, d: OpDone, running: Running, out: list[Do]) -> AgentState:
     if d.op is Op.CONNECT:
-        state = replace(state, failsafe=d.failsafe)
+        c = d.connection or Connection()
+        custody = c.custody if c.custody is not Custody.NONE else state.custody
+        state = replace(state, failsafe=c.failsafe, loss=c.loss, custody=custody)
         out.append(Present(True))
-        phase = vehicle_phase(d.latest) if d.latest is not None else Phase.ON_GROUND
+        tel = d.latest
+        phase = found_phase(tel, custody, c.loss) if tel is not None else Phase.ON_GROUND
         if phase is None:
-            out.append(Log("vehicle already airborne: rejoining"))
+            out.append(Log("vehicle already airborne: rejoining", {"custody": custody.value}))
             return _start(state, Op.RESUME, d.mono, out)
-        return _goto(state, phase, d.mono, out)
+        return _take_up(state, tel, phase, d.mono, out)
     if d.op is Op.TAKEOFF:  # up: enter velocity control, unless a pilot took it meanwhile
         state = replace(state, took_off=True)
         taken = _taken_during_takeoff(d.latest)
@@ -632,11 +721,15 @@ def _takeoff_failed(state: AgentState, d: OpDone, out: list[Do]) -> AgentState:
 def _taken_during_takeoff(tel: Telemetry | None) -> Phase | None:
     """The phase a vehicle taken out of the take-off's modes is in (a pilot's mode, an
     RTL or landing the autopilot chose), or None: still the agent's to fly."""
-    if tel is None or not is_airborne(tel) or tel.mode in ENTRY_MODES:
+    if tel is None or not is_airborne(tel):
         return None
-    if tel.mode is FlightMode.UNKNOWN:
+    if tel.failsafe:  # whatever the mode: the autopilot's, not a take-off's hover to resume
+        return Phase.AUTOPILOT_FAILSAFE
+    if tel.mode in ENTRY_MODES or tel.mode is FlightMode.UNKNOWN:
         return None
-    return vehicle_phase(tel)
+    return {FlightMode.RTL: Phase.RETURNING, FlightMode.LAND: Phase.LANDING}.get(
+        tel.mode, theirs(tel)
+    )
 
 
 # --- commands ----------------------------------------------------------------------------
@@ -722,28 +815,45 @@ def is_airborne(tel: Telemetry) -> bool:
     return tel.landed is not LandedState.ON_GROUND
 
 
-def chosen_by_failsafe(tel: Telemetry) -> bool:
-    """The autopilot's failsafe, not a pilot, put the vehicle in this hold or stick mode:
-    the autopilot says a failsafe acts (PX4: system status CRITICAL), or it is a stick mode
-    with no transmitter heard (PX4's offboard-loss Position mode with COM_OBL_RC_ACT=0 and
-    no RC: nobody is flying it, and it sinks)."""
-    if tel.mode not in (FlightMode.HOLD, FlightMode.MANUAL):
-        return False
-    return tel.failsafe or (tel.mode is FlightMode.MANUAL and tel.rc_link is False)
+def own_stall(loss: LossHold | None, tel: Telemetry, silence_s: float) -> bool:
+    """A live agent's drone left velocity control for the hold the autopilot takes when the
+    setpoints stop, and they had stopped for long enough just before: this agent's own
+    stall caused it (its process starved), not a pilot or another failsafe."""
+    return loss is not None and tel.mode is loss.mode and silence_s >= OWN_STALL * loss.timeout_s
 
 
-def vehicle_phase(tel: Telemetry) -> Phase | None:
-    """What a (re)connected vehicle is doing, as a phase; None: take control back (it is
-    in GUIDED/OFFBOARD or in a hold, the agent's or the autopilot's failsafe's, or in a
-    stick mode a failsafe chose). A pilot's mode, or an RTL or landing the autopilot
-    chose, is left alone."""
+def theirs(tel: Telemetry) -> Phase:
+    """Whose a mode this agent did not choose is: the autopilot's failsafe's when it says
+    one acts (heartbeat CRITICAL), else a pilot's (or another ground station's)."""
+    return Phase.AUTOPILOT_FAILSAFE if tel.failsafe else Phase.PILOT
+
+
+def found_phase(tel: Telemetry, custody: Custody, loss: LossHold | None) -> Phase | None:
+    """What a vehicle heard again (a connect, a restart, a link back) is doing, as a phase;
+    None: take control back. Its RTL or landing is followed. Taken back: GUIDED/OFFBOARD,
+    a hold of this agent's own, and the loss hold a dead agent leaves (custody streaming,
+    the autopilot's loss mode), or a stick mode with no transmitter a dead agent's PX4
+    may fall back to (nobody flies it, and it sinks). The hold an operator commanded
+    stays (HOLDING); any other mode, or whatever the drone does once custody was given
+    up, is someone else's (``theirs``)."""
     if not is_airborne(tel):
         return Phase.ON_GROUND
-    if tel.mode in (FlightMode.GUIDED, FlightMode.HOLD) or chosen_by_failsafe(tel):
+    mode = tel.mode
+    if mode in (FlightMode.RTL, FlightMode.LAND):
+        return Phase.RETURNING if mode is FlightMode.RTL else Phase.LANDING
+    if custody is Custody.RELEASED:
+        return theirs(tel)
+    streaming = custody is Custody.STREAMING
+    if mode is FlightMode.GUIDED:
         return None
-    return {FlightMode.RTL: Phase.RETURNING, FlightMode.LAND: Phase.LANDING}.get(
-        tel.mode, Phase.PILOT
-    )
+    if mode is FlightMode.HOLD:
+        if custody is Custody.HELD_FOR_OPERATOR:
+            return Phase.HOLDING
+        if custody is Custody.HELD or (streaming and loss is not None and loss.mode is mode):
+            return None
+    if mode is FlightMode.MANUAL and streaming and tel.rc_link is False:
+        return None
+    return theirs(tel)
 
 
 def transition_table() -> str:

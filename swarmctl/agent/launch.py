@@ -22,7 +22,7 @@ from pathlib import Path
 import msgspec
 
 from swarmctl.agent.control import warm_up
-from swarmctl.agent.phases import AIRBORNE, Phase
+from swarmctl.agent.phases import Custody
 from swarmctl.agent.runtime import Agent
 from swarmctl.config import Config
 from swarmctl.gossip.hub import GossipHub
@@ -60,16 +60,18 @@ def link_settings(config: Config) -> LinkSettings:
 
 
 async def run_agent(agent: Agent) -> None:
-    """Run until cancelled; on the way out hold an airborne drone (so it does not wait for
+    """Run until cancelled; on the way out hold the drone it flies (so it does not wait for
     the autopilot's failsafe) and close the link and the session."""
     try:
         await agent.gossip.start()
         await agent.run()
     finally:
-        airborne = agent.phase in AIRBORNE or agent.phase is Phase.TAKING_OFF
-        if agent.hold_on_exit and airborne and agent.link.healthy:
+        # only a drone it flies: a pilot's, a failsafe's, a landing or an RTL stay theirs
+        flying = agent.state.custody is Custody.STREAMING
+        if agent.hold_on_exit and flying and agent.link.healthy:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(agent.link.hold(), HOLD_ON_EXIT_S)
+                agent.custody.save(Custody.HELD, agent.link)  # the next agent resumes it
         with contextlib.suppress(Exception):
             await asyncio.wait_for(agent.link.close(), 5.0)
         with contextlib.suppress(Exception):

@@ -12,7 +12,8 @@ import contextlib
 from collections.abc import Awaitable, Callable
 from typing import NamedTuple, Protocol
 
-from swarmctl.agent.decide import Op, OpDone, Running
+from swarmctl.agent.custody import CustodyFile
+from swarmctl.agent.decide import Connection, Op, OpDone, Running
 from swarmctl.agent.phases import Phase
 from swarmctl.agent.settings import AgentSettings
 from swarmctl.config import Config
@@ -35,6 +36,7 @@ class Agent(Protocol):
     settings: AgentSettings
     config: Config
     errors: int
+    custody: CustodyFile
 
     @property
     def phase(self) -> Phase: ...
@@ -47,11 +49,11 @@ class Agent(Protocol):
 
 
 class Connected(NamedTuple):
-    """A connect's end: the snapshot that shows the vehicle's mode, and what keeps the
-    autopilot's own failsafe from being as this agent needs it ('' when it is)."""
+    """A connect's end: the snapshot that shows the vehicle's mode, and what else it
+    learnt (the autopilot's failsafe, the previous agent's custody)."""
 
     latest: Telemetry | None
-    failsafe: str
+    connection: Connection
 
 
 async def connect(agent: Agent) -> Connected:
@@ -75,7 +77,9 @@ async def connect(agent: Agent) -> Connected:
         except NotReady as err:
             agent.event("vehicle not ready", once_per="ready", error=str(err))
             await asyncio.sleep(s.reconnect_s)
-    return Connected(await known_mode(agent), failsafe)
+    latest = await known_mode(agent)
+    custody = agent.custody.load(agent.link)
+    return Connected(latest, Connection(failsafe, agent.link.loss_hold, custody))
 
 
 async def known_mode(agent: Agent, timeout_s: float = 5.0) -> Telemetry | None:
@@ -204,7 +208,7 @@ class Operations:
             self._agent.errors += 1
         else:
             if isinstance(result, Connected):
-                self._ended(running, ok=True, latest=result.latest, failsafe=result.failsafe)
+                self._ended(running, ok=True, latest=result.latest, connection=result.connection)
             else:
                 self._ended(running, ok=True)
             return True, f"{op.value}: {self._agent.phase.value}"
@@ -212,10 +216,11 @@ class Operations:
         return False, f"{op.value}: {reason}"
 
     def _ended(self, running: Running, ok: bool, reason: str = "", cancelled: bool = False,
-               latest: Telemetry | None = None, failsafe: str = "") -> None:  # fmt: skip
+               latest: Telemetry | None = None,
+               connection: Connection | None = None) -> None:  # fmt: skip
         a = self._agent
         self._report(OpDone(
             seq=running.seq, op=running.op, now=a.now(), mono=a.mono(), ok=ok, reason=reason,
             cancelled=cancelled, latest=latest if latest is not None else a.link.latest,
-            failsafe=failsafe,
+            connection=connection,
         ))  # fmt: skip

@@ -15,13 +15,28 @@ class Phase(enum.StrEnum):
     MONITORING = "monitoring"  # flying the VF scheme
     HOLDING = "holding"  # autopilot hold (command, isolation): see hold_reason
     PILOT = "pilot"  # someone took the vehicle out of the agent's mode: hands off
+    # the autopilot's own failsafe (geofence, battery, data link) chose the mode: hands off
+    AUTOPILOT_FAILSAFE = "autopilot_failsafe"
     RETURNING = "returning"  # RTL
     LANDING = "landing"
     LINK_LOST = "link_lost"  # the autopilot is silent: not advertised as alive
 
 
 VF_PHASES = frozenset({Phase.JOINING, Phase.MONITORING})
-AIRBORNE = frozenset({*VF_PHASES, Phase.HOLDING, Phase.PILOT, Phase.RETURNING, Phase.LANDING})
+HANDS_OFF = frozenset({Phase.PILOT, Phase.AUTOPILOT_FAILSAFE})  # until an operator's command
+AIRBORNE = frozenset({*VF_PHASES, Phase.HOLDING, *HANDS_OFF, Phase.RETURNING, Phase.LANDING})
+
+
+class Custody(enum.StrEnum):
+    """What this agent last did with its drone, kept on disk across a restart: a new agent
+    on an airborne drone decides by it whose the hold it finds is."""
+
+    NONE = "none"  # on the ground, or nothing known
+    STREAMING = "streaming"  # flying it in velocity control (or taking off)
+    HELD = "held"  # in a hold of its own on the way (back) into velocity control
+    HELD_FOR_OPERATOR = "held_for_operator"  # in the hold an operator commanded: stays
+    AUTO = "auto"  # in the landing or RTL it commanded (or found)
+    RELEASED = "released"  # hands off: a pilot or the autopilot's failsafe has it
 
 
 @dataclass

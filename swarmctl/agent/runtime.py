@@ -24,10 +24,11 @@ from collections.abc import Callable
 from swarmctl.agent import decide as core
 from swarmctl.agent.control import Own, RootView, Vec2, role_of
 from swarmctl.agent.controller import Controller
+from swarmctl.agent.custody import CustodyFile
 from swarmctl.agent.decide import AgentState, CommandIn, Period, Rules, Sense
 from swarmctl.agent.membership import Membership
 from swarmctl.agent.operations import Operations
-from swarmctl.agent.phases import VF_PHASES, LoopStats, Phase
+from swarmctl.agent.phases import HANDS_OFF, VF_PHASES, LoopStats, Phase
 from swarmctl.config import Config
 from swarmctl.gossip.messages import Ack, Command, Flag, NodeState, RootBeacon, in_network
 from swarmctl.gossip.node import GossipNode
@@ -70,6 +71,7 @@ class Agent:
         )
         self.operations = Operations(self, self.apply)
         self.log = NodeLog(_log, node_id, mono, LOG_EVERY_S)
+        self.custody = CustodyFile(self.settings.state_dir, node_id, clock, mono)
         self.hold_on_exit = True  # run_agent holds an airborne drone when the agent ends
         self.stats = LoopStats()
         self.errors = 0
@@ -180,7 +182,8 @@ class Agent:
             root_lost=m.root_lost(heard, now, s.root_timeout_s, s.isolation_timeout_s),
             others_in_channel=any(x.channel == m.channel and x.id != lost and in_network(x)
                                   for x in heard),
-            duplicate_id=self.gossip.duplicate_id,
+            duplicate_id=self.gossip.duplicate_id, silence_s=self.link.silence_s,
+            notice=self.link.notice,
         )  # fmt: skip
 
     # --- the force loop ----------------------------------------------------------------
@@ -246,7 +249,7 @@ class Agent:
     def node_state(self, tel: Telemetry, now: float, fresh: bool) -> NodeState:
         m, p = self.membership, tel.position
         flags = Flag.NONE
-        if self.leaving or self.phase in (Phase.PILOT, Phase.RETURNING, Phase.LANDING):
+        if self.leaving or self.phase in (*HANDS_OFF, Phase.RETURNING, Phase.LANDING):
             flags |= Flag.LEAVING
         if self.phase is Phase.HOLDING:
             flags |= Flag.HOLDING
@@ -262,7 +265,7 @@ class Agent:
             seq=self.gossip.next_seq(), pos=pos, centre=self.controller.centre or pos,
             vel=(tel.velocity.east_m, tel.velocity.north_m), alt_m=p.up_m,
             cohesion=self.controller.cohesion, battery=tel.battery_remaining,
-            mode=tel.mode.value, flags=int(flags), phase=self.phase.value,
+            mode=tel.mode.value, flags=int(flags), phase=self.phase.value, why=self.state.why,
         )  # fmt: skip
 
     def publish(self) -> None:
@@ -283,7 +286,10 @@ class Agent:
 
     def apply(self, event: core.Input) -> list[core.Do]:
         """``decide`` on one input, then perform what it returns (in order)."""
+        custody = self.state.custody
         self.state, actions = core.decide(self.state, event, self.rules)
+        if self.state.custody is not custody:
+            self.custody.save(self.state.custody, self.link)
         for action in actions:
             self._perform(action)
         return actions

@@ -81,6 +81,9 @@ class AgentSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     reconnect_s: Positive = 2.0  # pause between attempts to reach a silent vehicle
     telemetry_timeout_s: Positive = 1.0  # a position older than this is no position
     link_release_s: Positive = 10.0  # vehicle silent this long: close the link, reconnect
+    # where the agent records its custody of the drone for a restarted agent ('' is
+    # $XDG_STATE_HOME/swarmctl, else ~/.local/state/swarmctl): docs/agent.md "Who is in charge"
+    state_dir: str = ""
     arm_timeout_s: Positive = 60.0  # a takeoff retries a refused arm (EKF settling) this long
     # orbit tracking (locked circle phase): the setpoint follows the circle point of the
     # shared clock with this gain on the position error (1/s) plus the orbit's velocity and

@@ -28,6 +28,7 @@ class DroneRow:
     cy: float
     alt_m: float
     flags: list[str]
+    why: str = ""  # hands off: whose it is (NodeState.why)
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,7 @@ def observe(states: Sequence[NodeState], now: float, r_comm: float) -> SwarmView
             cy=s.centre[1],
             alt_m=s.alt_m,
             flags=list(flag_names(s.flags)),
+            why=s.why,
         )
         for s in sorted(states, key=lambda s: s.id)
     ]
@@ -136,5 +138,6 @@ def format_view(view: SwarmView) -> str:
             f"{d.id:>4} {d.channel:>3}  {d.role:<8} {d.phase:<12} {d.mode:<8} {batt} "
             f"{d.age_s:5.1f} {d.x:7.1f} {d.y:7.1f} {d.alt_m:4.0f}"
             + (f"  {','.join(d.flags)}" if d.flags else "")
+            + (f"  ({d.why})" if d.why else "")
         )
     return "\n".join(lines)

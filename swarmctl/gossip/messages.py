@@ -69,6 +69,7 @@ class NodeState(_Message, tag="state.2"):
     mode: str  # FlightMode value
     flags: int = 0  # Flag bits
     phase: str = ""  # the agent's phase (swarmctl.agent.phases.Phase), for the operator
+    why: str = ""  # hands off (phase pilot, autopilot_failsafe): whose the drone is, and why
 
 
 # a node announcing any of these is not part of the network's forces

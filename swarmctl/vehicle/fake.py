@@ -8,8 +8,11 @@ the test calls ``step(dt_s)`` (otherwise its own task steps it in real time afte
 ``connect``), and the battery it reports (0..1, default 1; the ``battery`` attribute
 changes it later). ``failsafe=unset`` reports the autopilot failsafe parameters as not
 set (and refuses to set them); ``px4=1`` returns to GUIDED (OFFBOARD) on disarm, as PX4
-does after a landing. The ``failsafe`` and ``rc_link`` attributes are what its telemetry
-reports. It flies the guarded setpoint exactly (no lag) and climbs at max_climb_m_s.
+does after a landing, and has PX4's offboard-loss Hold as its ``loss_hold`` (the fake
+never takes it by itself: ``take_over`` does). The ``failsafe`` and ``rc_link``
+attributes are what its telemetry reports; ``take_over(mode, ...)`` is another hand (a
+pilot, a second ground station, the autopilot's own failsafe) choosing the mode. It flies
+the guarded setpoint exactly (no lag) and climbs at max_climb_m_s.
 ``cut(True)`` silences it as a lost radio would: not ``healthy``, not ``streaming``, no
 telemetry (``latest`` keeps the last snapshot), commands time out; the
 vehicle itself keeps flying. ``cut(False)`` brings it back.
@@ -33,6 +36,7 @@ from swarmctl.vehicle.types import (
     FailsafeCheck,
     FlightMode,
     LandedState,
+    LossHold,
     NoHeartbeat,
     Telemetry,
 )
@@ -60,6 +64,17 @@ class FakeLink:
         self._climb_to: float | None = None
         self._task: asyncio.Task[None] | None = None
         self._latest: Telemetry | None = None
+        self.loss_hold = (
+            LossHold(FlightMode.HOLD, settings.offboard_loss_timeout_s) if self._px4 else None
+        )
+        self.silence_s, self.notice = 0.0, ""
+
+    def take_over(
+        self, mode: FlightMode, failsafe: bool = False, notice: str = "", silence_s: float = 0.0
+    ) -> None:
+        """Someone else puts it in ``mode`` (``failsafe``: the autopilot's own, saying
+        ``notice``), after the setpoints were silent ``silence_s``."""
+        self.mode, self.failsafe, self.notice, self.silence_s = mode, failsafe, notice, silence_s
 
     autopilot = Autopilot.OTHER
     system_id = 1

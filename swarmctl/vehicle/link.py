@@ -18,6 +18,7 @@ and the telemetry broadcast.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -25,9 +26,18 @@ from typing import Protocol
 
 from swarmctl.geo import Enu
 from swarmctl.vehicle.settings import LinkSettings
-from swarmctl.vehicle.types import Autopilot, CommandDenied, FailsafeCheck, Setpoint, Telemetry
+from swarmctl.vehicle.types import (
+    Autopilot,
+    CommandDenied,
+    FailsafeCheck,
+    LossHold,
+    Setpoint,
+    Telemetry,
+)
 
 Clock = Callable[[], float]
+SILENCE_WINDOW_S = 3.0  # a setpoint silence this recent may be what made the autopilot take over
+NOTICE_S = 5.0  # an autopilot warning this recent may say why it took over
 MODE_RETRY_S = 1.5  # a mode change accepted but not shown this long is asked for again (PX4)
 
 
@@ -54,6 +64,24 @@ class VehicleLink(Protocol):
         """The vehicle is being heard: its heartbeat (pymavlink), or MAVSDK's connection
         plus any telemetry (MAVSDK), within heartbeat_timeout_s. A GPS loss is not a link
         loss."""
+        ...
+
+    @property
+    def loss_hold(self) -> LossHold | None:
+        """Where the autopilot goes by itself when the setpoints stop (its profile's)."""
+        ...
+
+    @property
+    def silence_s(self) -> float:
+        """The longest the setpoint stream was silent in the SILENCE_WINDOW_S before the
+        vehicle last left velocity control by someone else's doing (0 before that): the
+        agent's own stall, when that is what made the autopilot take over."""
+        ...
+
+    @property
+    def notice(self) -> str:
+        """The autopilot's newest warning (STATUSTEXT of warning severity or worse) of the
+        last NOTICE_S, '' if none: why a failsafe of its own acts."""
         ...
 
     async def connect(self, timeout_s: float) -> None:
@@ -119,6 +147,7 @@ class SetpointGuard:
         # the controller writes never pairs a new setpoint with an old time
         self._entry: tuple[Setpoint, float] = (self.ZERO, -math.inf)
         self.stale_periods = 0  # how many stream periods fell back to zero
+        self._sent: deque[float] = deque(maxlen=256)  # when the stream sent (its clock)
 
     def set(self, east: float, north: float, up: float, accel: Enu | None = None) -> None:
         values = (east, north, up, *(accel or ()))
@@ -133,6 +162,19 @@ class SetpointGuard:
     def reset(self) -> None:
         """Forget the setpoint (on leaving velocity control)."""
         self._entry = (self.ZERO, -math.inf)
+
+    def sent(self) -> None:
+        """The stream sent a setpoint now (safe to call from a stream thread)."""
+        self._sent.append(self._clock())
+
+    def silence(self, window_s: float = SILENCE_WINDOW_S) -> float:
+        """The longest gap between sends, and since the last one, that ended in the last
+        ``window_s`` (0 if it never sent): how long the autopilot heard nothing from us."""
+        now, times = self._clock(), list(self._sent)
+        if not times:
+            return 0.0
+        gaps = [b - a for a, b in itertools.pairwise(times) if b >= now - window_s]
+        return max([*gaps, now - times[-1]])
 
     def current(self) -> Setpoint:
         """What to send now (safe to call from a stream thread)."""
@@ -242,9 +284,18 @@ class StatusTexts:
     def __init__(self, clock: Clock) -> None:
         self._clock = clock
         self._texts: deque[tuple[float, str]] = deque(maxlen=16)  # (link time, text)
+        self._warning: tuple[float, str] = (-math.inf, "")  # the newest warning or worse
 
-    def add(self, text: str) -> None:
+    def add(self, text: str, warning: bool = False) -> None:
         self._texts.append((self._clock(), text))
+        if warning:
+            self._warning = (self._clock(), text)
+
+    @property
+    def notice(self) -> str:
+        """The newest warning of the last NOTICE_S, or ''."""
+        at, text = self._warning
+        return text if self._clock() - at <= NOTICE_S else ""
 
     def arm_reason(self, since: float) -> str:
         """The newest word on arming since ``since`` (less WINDOW_S), or ''."""

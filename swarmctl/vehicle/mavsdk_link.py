@@ -55,6 +55,7 @@ from swarmctl.vehicle.types import (
     FlightMode,
     LandedState,
     LinkLost,
+    LossHold,
     NoHeartbeat,
     NotReady,
     Telemetry,
@@ -162,6 +163,18 @@ class MavsdkLink:
         """Velocity control is on: set_guided() succeeded (or is entering) and nobody has
         taken the vehicle out of OFFBOARD since."""
         return self._stream.active
+
+    @property
+    def loss_hold(self) -> LossHold | None:
+        return self.profile.loss_hold(self._settings)
+
+    @property
+    def silence_s(self) -> float:
+        return self._stream.silence_s
+
+    @property
+    def notice(self) -> str:
+        return self._follower.texts.notice
 
     @property
     def control_lost(self) -> bool:

@@ -76,6 +76,7 @@ class SetpointStream:
         self._error_log = Throttle(5.0)
         self.sent = 0  # periods sent by the thread
         self.errors = 0  # periods that raised
+        self.silence_s = 0.0  # how long no setpoint went out before control was last lost
 
     # ------------------------------------------------------------------ state
     @property
@@ -146,6 +147,7 @@ class SetpointStream:
 
     def _lose_locked(self, why: str) -> None:
         if self._active:
+            self.silence_s = self._guard.silence()
             log.warning("%s: velocity control lost (%s): setpoints stopped", self._name, why)
         self._active = self._entering = False
         self._control_lost = True
@@ -177,6 +179,7 @@ class SetpointStream:
                 raise LinkLost("setpoint stream closed")
             setpoint = self._guard.current() if velocity is None else Setpoint(velocity)
             self._send(self._plugin, setpoint)
+            self._guard.sent()
             self._last_ok = time.monotonic()
 
     def stop(self) -> None:
@@ -222,5 +225,6 @@ class SetpointStream:
                 plugin.set_velocity_ned(self.setpoint(ZERO))  # what MAVSDK repeats from now
                 return
             self._send(plugin, self._guard.current())
+            self._guard.sent()
             self._last_ok = time.monotonic()
             self.sent += 1

@@ -11,7 +11,7 @@ import asyncio
 import logging
 import math
 from collections.abc import AsyncIterator, Awaitable, Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from mavsdk.asyncio import System
@@ -118,12 +118,15 @@ class TelemetryFollower:
             s.rc_link = bool(value.is_available)
 
         def text(value: mt.StatusText) -> None:
-            self.texts.add(str(value.text))
-            level = logging.DEBUG if value.type in _QUIET_TEXTS else logging.WARNING
+            warning = value.type not in _QUIET_TEXTS
+            self.texts.add(str(value.text), warning)
+            level = logging.WARNING if warning else logging.DEBUG
             log.log(level, "%s says: %s", self._url, value.text)
 
         def mode(value: mt.FlightMode) -> None:
             s.mode = MODES.get(value, FlightMode.OTHER)
+            if s.latest is not None and s.latest.mode is not s.mode:  # the newest says it now
+                s.latest = replace(s.latest, mode=s.mode)
 
         def landed(value: mt.LandedState) -> None:
             s.landed = LANDED.get(value, LandedState.UNKNOWN)

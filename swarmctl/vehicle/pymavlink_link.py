@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import os
@@ -56,6 +57,7 @@ from swarmctl.vehicle.types import (
     FailsafeCheck,
     FlightMode,
     LinkLost,
+    LossHold,
     NoHeartbeat,
     NotReady,
     Telemetry,
@@ -125,6 +127,7 @@ class PymavlinkLink:
         self._latest: Telemetry | None = None
         self._empty_wakeups = 0
         self._texts = StatusTexts(clock)
+        self._silence_s = 0.0  # the stream's silence when the vehicle last left it
         self._params = ParamClient(self._send_param_read, self._send_param_set,
                                    bytewise=lambda: self.profile.bytewise_params)  # fmt: skip
         self.counters: Counter[str] = Counter()
@@ -156,6 +159,18 @@ class PymavlinkLink:
     @property
     def streaming(self) -> bool:
         return self._stream_task is not None
+
+    @property
+    def loss_hold(self) -> LossHold | None:
+        return self._profile.loss_hold(self._settings) if self._profile is not None else None
+
+    @property
+    def silence_s(self) -> float:
+        return self._silence_s
+
+    @property
+    def notice(self) -> str:
+        return self._texts.notice
 
     @property
     def mode(self) -> FlightMode:
@@ -297,7 +312,7 @@ class PymavlinkLink:
             missing.append("system status")
         elif status.onboard_control_sensors_present & prearm and not (
             status.onboard_control_sensors_health & prearm
-        ):
+        ) and not self.armed:  # armed (flying in a mode it cannot arm in): nothing to check
             missing.append("pre-arm checks")
         return missing
 
@@ -524,6 +539,7 @@ class PymavlinkLink:
                 0, self._sysid, 1, M.MAV_FRAME_LOCAL_NED, mask,
                 0, 0, 0, north, east, down, *acc, 0, 0,
             )  # fmt: skip
+            self._guard.sent()
             next_at = max(next_at + period, loop.time())
             await asyncio.sleep(next_at - loop.time())
 
@@ -581,8 +597,9 @@ class PymavlinkLink:
         elif kind == "PARAM_VALUE":
             self._params.on_value(msg)
         elif kind == "STATUSTEXT":
-            self._texts.add(str(msg.text))
-            level = logging.WARNING if msg.severity <= M.MAV_SEVERITY_WARNING else logging.DEBUG
+            warning = msg.severity <= M.MAV_SEVERITY_WARNING
+            self._texts.add(str(msg.text), warning)
+            level = logging.WARNING if warning else logging.DEBUG
             _log.log(level, "%s says: %s", self._device, msg.text)
         elif kind in _KEPT:
             self._msgs[kind] = msg
@@ -613,9 +630,15 @@ class PymavlinkLink:
             self._spawn(self._request_streams())
         self._last_heartbeat_s = self._clock()
         self._msgs["HEARTBEAT"] = msg
+        latest = self._latest
+        if latest is not None and (latest.mode, latest.failsafe) != (self.mode, self.failsafe):
+            # the newest snapshot says what the heartbeat does (its position keeps its time)
+            self._latest = dataclasses.replace(latest, mode=self.mode, failsafe=self.failsafe)
         taken_over = self.mode is not FlightMode.GUIDED and not self._own_mode_change
         if self._stream_task is not None and taken_over:  # a pilot or failsafe: let go
-            _log.warning("%s: left velocity control (%s)", self._device, self.mode)
+            self._silence_s = self._guard.silence()
+            _log.warning("%s: left velocity control (%s; setpoints silent %.1f s before)",
+                         self._device, self.mode, self._silence_s)  # fmt: skip
             self._cancel_stream()
 
     @property

@@ -67,6 +67,16 @@ class Telemetry:
         return math.hypot(self.velocity.east_m, self.velocity.north_m)
 
 
+@dataclass(frozen=True, slots=True)
+class LossHold:
+    """What the autopilot does by itself when the setpoint stream falls silent for
+    ``timeout_s``: it leaves velocity control for ``mode`` (PX4's offboard loss: Hold).
+    The one hold an agent may take back by itself, when its own silence caused it."""
+
+    mode: FlightMode
+    timeout_s: float
+
+
 class Setpoint(NamedTuple):
     """What the setpoint stream sends: a velocity, and optionally the acceleration that
     goes with it as feed-forward (a turning velocity needs one, or the autopilot lags)."""

@@ -1,7 +1,8 @@
 """``swarmctl agent`` as its own process: it flies, and when it is SIGKILLed the autopilot's
 failsafe, set by the agent at connect, stops the drone (PX4: offboard loss -> Hold,
 COM_OF_LOSS_T 0.5 s and COM_OBL_RC_ACT 5; ArduCopter: the GUIDED velocity timeout,
-GUID_TIMEOUT 0.4 s). Also its one-line errors for bad input."""
+GUID_TIMEOUT 0.4 s); restarted, it takes back only what its death left. Also its one-line
+errors for bad input."""
 
 from __future__ import annotations
 
@@ -11,10 +12,13 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 import zenoh
+from pymavlink import mavutil
 
 from sitl_mock.fleet import FleetConfig
 from sitl_mock.modes import Personality
@@ -27,6 +31,7 @@ from swarmctl.gossip.router import router_config
 pytestmark = pytest.mark.timeout(120)
 REPO = Path(__file__).resolve().parents[2]
 LIVE = REPO / "configs" / "live.yaml"
+M = mavutil.mavlink
 
 
 def agent_command(config: Path, port: int, endpoint: str, *extra: str) -> list[str]:
@@ -57,48 +62,88 @@ def router() -> str:
         session.close()
 
 
-@pytest.mark.parametrize("personality", [Personality.PX4, Personality.ARDUCOPTER])
-def test_a_killed_agent_process_leaves_the_drone_to_its_failsafe(live_config, router, personality):
-    origin = mock_origin(load_config(live_config))
-    fleet = FleetThread(MockServer(FleetConfig(1, personality, origin), base_port=0))
-    fleet.start()
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen(
-        agent_command(live_config, fleet.ports[0], router),
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
+@contextmanager
+def agent(live: Path, port: int, endpoint: str, log: Path) -> Iterator[subprocess.Popen]:
+    """One ``swarmctl agent`` on vehicle 0, its log in ``log``; killed on the way out."""
+    with log.open("a") as out:
+        proc = subprocess.Popen(
+            agent_command(live, port, endpoint), stdout=subprocess.DEVNULL, stderr=out,
+            env={**os.environ, "PYTHONPATH": str(REPO)},
+        )  # fmt: skip
     try:
-        vehicle = lambda: fleet.server.fleet.vehicles[0].ap  # noqa: E731
-        speed = lambda: math.hypot(*vehicle().kin.vel[:2])  # noqa: E731
-        deadline = time.monotonic() + 60
-        while fleet.call(speed) < 3.0:  # a lone root circles at S_max / 2 = 5 m/s
-            assert proc.poll() is None, proc.stderr.read()
-            assert time.monotonic() < deadline, "the agent never flew"
-            time.sleep(0.2)
-        assert fleet.call(lambda: vehicle().counters.max_setpoint_speed_h) <= 10.0 + 1e-6
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-        killed = time.monotonic()
-        param = lambda name: fleet.call(lambda: vehicle().params.get(name))  # noqa: E731
-        if personality is Personality.PX4:  # offboard loss after 0.5 s: Hold
-            assert (param("COM_OF_LOSS_T"), param("COM_OBL_RC_ACT")) == (0.5, 5)  # the agent's
-            mode = lambda: vehicle().rules.mode_name(vehicle().custom_mode)  # noqa: E731
-            while "LOITER" not in fleet.call(mode):
-                assert time.monotonic() - killed < 0.5 + 3.0
-                time.sleep(0.1)
-            assert fleet.call(lambda: vehicle().failsafe) == "offboard signal lost"
-        else:  # GUIDED velocity timeout (0.4 s, set by the agent): the copter stops
-            assert param("GUID_TIMEOUT") == pytest.approx(0.4)
-            while fleet.call(speed) > 0.3:
-                assert time.monotonic() - killed < 0.4 + 3.0
-                time.sleep(0.1)
+        yield proc
     finally:
         if proc.poll() is None:
             proc.kill()
         proc.wait(timeout=10)
+
+
+def until(what: Callable[[], object], timeout_s: float, why: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not what():
+        assert time.monotonic() < deadline, f"not within {timeout_s:g} s: {why}"
+        time.sleep(0.1)
+
+
+# someone else's hold: ArduCopter BRAKE (17), PX4 AUTO.LOITER "Hold" (main 4, sub 3)
+SOMEONE_ELSES_HOLD = {Personality.ARDUCOPTER: (17.0, 0.0), Personality.PX4: (4.0, 3.0)}
+
+
+@pytest.mark.parametrize("personality", [Personality.PX4, Personality.ARDUCOPTER])
+def test_a_dead_agents_drone_is_its_failsafes_then_a_restart_takes_back_only_that(
+    live_config, router, personality, tmp_path
+):
+    """SIGKILLed, the agent leaves its drone to the autopilot's failsafe it set at connect;
+    the agent restarted on it takes it back and flies. A hold that a second ground station
+    (on the autopilot's other link) chose is left alone by the live agent and by one
+    restarted on it (docs/agent.md, "Who is in charge"; real autopilots: tests/sitl)."""
+    origin = mock_origin(load_config(live_config))
+    fleet = FleetThread(MockServer(FleetConfig(1, personality, origin), base_port=0))
+    fleet.start()
+    port, log = fleet.ports[0], tmp_path / "agent.log"
+    ap = lambda: fleet.server.fleet.vehicles[0].ap  # noqa: E731
+    mode = lambda: fleet.call(lambda: ap().rules.mode_name(ap().custom_mode))  # noqa: E731
+    speed = lambda: fleet.call(lambda: math.hypot(*ap().kin.vel[:2]))  # noqa: E731
+    param = lambda name: fleet.call(lambda: ap().params.get(name))  # noqa: E731
+    guided = "OFFBOARD" if personality is Personality.PX4 else "GUIDED"
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=250)
+    try:
+        with agent(live_config, port, router, log) as first:
+            until(lambda: speed() > 3.0, 60, "the agent flies (a lone root at S_max / 2)")
+            assert fleet.call(lambda: ap().counters.max_setpoint_speed_h) <= 10.0 + 1e-6
+            first.send_signal(signal.SIGKILL)
+            first.wait(10)
+        killed = time.monotonic()
+        if personality is Personality.PX4:  # offboard loss after 0.5 s: Hold
+            assert (param("COM_OF_LOSS_T"), param("COM_OBL_RC_ACT")) == (0.5, 5)  # the agent's
+            until(lambda: "LOITER" in mode(), 0.5 + 3.0, "PX4's offboard-loss Hold")
+            assert fleet.call(lambda: ap().failsafe) == "offboard signal lost"
+        else:  # GUIDED velocity timeout (0.4 s, set by the agent): the copter stops
+            assert param("GUID_TIMEOUT") == pytest.approx(0.4)
+            until(lambda: speed() < 0.3, 0.4 + 3.0, "stopped by GUID_TIMEOUT")
+            assert mode() == "GUIDED"
+        assert time.monotonic() - killed < 6.0
+        with agent(live_config, port, router, log):
+            until(lambda: mode() == guided and speed() > 3.0, 40, "taken back and flown")
+            main, sub = SOMEONE_ELSES_HOLD[personality]
+            for _ in range(3):
+                gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_SET_MODE, 0,
+                                          M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub,
+                                          0, 0, 0, 0)  # fmt: skip
+                time.sleep(0.2)
+            until(lambda: mode() != guided, 5.0, "the other station's hold")
+            held = mode()
+            until(lambda: "hands off" in log.read_text(), 10.0, "the live agent lets go")
+            time.sleep(3.0)
+            assert mode() == held, "the live agent took the drone back"
+        with agent(live_config, port, router, log):
+            until(lambda: log.read_text().count("hands off") >= 2, 40, "the restart lets go")
+            time.sleep(5.0)
+            assert mode() == held, "the restarted agent took the drone back"
+        assert "why=hold chosen by someone else" in log.read_text()
+    finally:
+        gcs.close()
         fleet.stop()
 
 

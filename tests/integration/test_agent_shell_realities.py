@@ -8,11 +8,9 @@ import logging
 
 import pytest
 
-from swarmctl.agent.decide import chosen_by_failsafe, vehicle_phase
 from swarmctl.agent.runtime import Phase
-from swarmctl.geo import Enu
 from swarmctl.gossip.messages import Action
-from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
+from swarmctl.vehicle.types import FlightMode
 from tests.integration.test_agent_shell import config_with, flying, take_off, until
 
 pytestmark = pytest.mark.timeout(30)
@@ -67,47 +65,36 @@ def test_auto_takeoff_takes_off_once_the_vehicle_arms_however_long_it_takes():
     asyncio.run(main())
 
 
-def telemetry(mode: FlightMode, *, failsafe=False, rc_link=None, up=20.0) -> Telemetry:
-    landed = LandedState.IN_AIR if up > 1 else LandedState.ON_GROUND
-    return Telemetry(
-        0.0, Enu(0.0, 0.0, up), up, Enu(0.0, 0.0, 0.0), 0.0, True, mode, landed,
-        1.0, 16.0, 3, 12, failsafe=failsafe, rc_link=rc_link,
-    )  # fmt: skip
-
-
-def test_a_reconnected_agent_tells_a_failsafe_mode_from_a_pilot():
-    # PX4's offboard-loss Position mode with no RC (it sinks): the failsafe's, take it back
-    assert chosen_by_failsafe(telemetry(FlightMode.MANUAL, rc_link=False))
-    assert vehicle_phase(telemetry(FlightMode.MANUAL, rc_link=False)) is None
-    # flagged by the autopilot (PX4: system status CRITICAL): also the failsafe's
-    assert vehicle_phase(telemetry(FlightMode.MANUAL, failsafe=True, rc_link=True)) is None
-    # a transmitter is heard, or nobody can tell: a pilot's, hands off
-    assert vehicle_phase(telemetry(FlightMode.MANUAL, rc_link=True)) is Phase.PILOT
-    assert vehicle_phase(telemetry(FlightMode.MANUAL)) is Phase.PILOT
-    # an RTL or landing stays the autopilot's, failsafe or not; holds and GUIDED rejoin
-    assert vehicle_phase(telemetry(FlightMode.RTL, failsafe=True)) is Phase.RETURNING
-    assert vehicle_phase(telemetry(FlightMode.LAND, rc_link=False)) is Phase.LANDING
-    assert vehicle_phase(telemetry(FlightMode.HOLD)) is None
-    assert vehicle_phase(telemetry(FlightMode.GUIDED)) is None
-    assert vehicle_phase(telemetry(FlightMode.MANUAL, rc_link=False, up=0.0)) is Phase.ON_GROUND
-
-
-def test_a_failsafe_that_takes_the_vehicle_from_a_live_agent_is_undone(caplog):
-    """The autopilot's own failsafe (the agent stalled: offboard loss) put the drone in a
-    hold or a stick mode with no transmitter: the agent takes it back. A pilot's mode
-    change (a transmitter heard) is left alone (test_agent_shell)."""
+def test_only_the_hold_its_own_stall_caused_is_taken_back(caplog):
+    """PX4 (a fake with its offboard-loss Hold): the Hold that follows this agent's own
+    setpoint silence is taken back at once; the same Hold while the setpoints flowed (a
+    geofence breach, say) is the autopilot's: hands off, the autopilot's word on the bus,
+    until an operator's resume. A pilot's mode change: test_agent_shell."""
     caplog.set_level(logging.INFO, logger="swarmctl.agent.runtime")
 
     async def main() -> None:
-        async with flying(config_with(), {0: "fake:home=300,300"}) as fleet:
+        async with flying(config_with(), {0: "fake:home=300,300&px4=1"}) as fleet:
             agent, link = fleet.agents[0], fleet.link(0)
             await take_off(fleet, 0)
-            link.failsafe, link.rc_link, link.mode = True, False, FlightMode.MANUAL
+            link.take_over(FlightMode.HOLD, failsafe=True, notice="Failsafe: offboard signal lost",
+                           silence_s=0.8)  # fmt: skip
             await until(lambda: link.mode is FlightMode.GUIDED, why="taken back")
             await until(lambda: agent.phase is Phase.MONITORING, why="monitoring again")
             said = [r.event for r in caplog.records if hasattr(r, "event")]
-            assert "autopilot failsafe took the vehicle: taking it back" in said
-            assert "control lost: hands off until resume" not in said
+            assert "the autopilot held after this agent's silence: taking it back" in said
+            assert "hands off until an operator's command" not in said
+
+            await asyncio.sleep(1.2)  # a second after its own last change
+            link.take_over(FlightMode.HOLD, failsafe=True, notice="Geofence violated",
+                           silence_s=0.1)  # fmt: skip
+            state = await until(lambda: (s := fleet.state(0)) and s.phase == "autopilot_failsafe"
+                                and s, why="hands off")  # fmt: skip
+            assert state.why == "Geofence violated"
+            await asyncio.sleep(2.0)
+            assert link.mode is FlightMode.HOLD and agent.phase is Phase.AUTOPILOT_FAILSAFE
+            assert (await fleet.send(0, Action.RESUME)).ok  # the operator takes it back
+            await until(lambda: agent.phase is Phase.MONITORING, why="resumed")
+            assert link.mode is FlightMode.GUIDED and fleet.state(0).why == ""
 
     asyncio.run(main())
 
@@ -126,7 +113,7 @@ def test_a_px4_landing_is_not_taken_for_a_pilot(caplog):
             await asyncio.sleep(1.0)
             assert agent.phase is Phase.ON_GROUND and link.mode is FlightMode.GUIDED
             said = [r.event for r in caplog.records if hasattr(r, "event")]
-            assert "control lost: hands off until resume" not in said
+            assert "hands off until an operator's command" not in said
 
     asyncio.run(main())
 

@@ -120,7 +120,7 @@ def build_frame(
             "mode": s.mode, "batt": _r(s.battery, 3), "age": _r(age, 2), "status": st,
             "x": _r(s.pos[0]), "y": _r(s.pos[1]), "cx": _r(s.centre[0]), "cy": _r(s.centre[1]),
             "vx": _r(s.vel[0], 2), "vy": _r(s.vel[1], 2), "alt": _r(s.alt_m),
-            "flags": list(flag_names(s.flags)), "net": in_network(s),
+            "flags": list(flag_names(s.flags)), "net": in_network(s), "why": s.why,
         }
         for s, age, st in zip(states, ages, status, strict=True)
     ]  # fmt: skip

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from swarmctl.vehicle.settings import LinkOptions
-from swarmctl.vehicle.types import Autopilot, FlightMode, NotReady
+from swarmctl.vehicle.types import Autopilot, FlightMode, LossHold, NotReady
 
 CUSTOM_MODE_ENABLED = 1.0  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, DO_SET_MODE param1
 NAN = float("nan")
@@ -66,6 +66,11 @@ class Profile:
     def failsafe_params(self, options: LinkOptions) -> list[FailsafeParam]:
         """What a dead controller leaves to the autopilot: stop within a second, hover."""
         return []
+
+    def loss_hold(self, options: LinkOptions) -> LossHold | None:
+        """Where a silent setpoint stream leaves the vehicle, if out of velocity control
+        (None: it stays there, as ArduCopter's GUIDED, which only stops)."""
+        return None
 
     def takeoff_params(self, altitude_m: float, ground_amsl_m: float | None) -> tuple[float, ...]:
         """MAV_CMD_NAV_TAKEOFF params 1-7 to climb ``altitude_m`` above where it stands

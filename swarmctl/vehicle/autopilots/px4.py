@@ -15,7 +15,7 @@ from swarmctl.vehicle.autopilots.base import (
     need_position,
 )
 from swarmctl.vehicle.settings import LinkOptions
-from swarmctl.vehicle.types import Autopilot, FlightMode
+from swarmctl.vehicle.types import Autopilot, FlightMode, LossHold
 
 MAV_AUTOPILOT_PX4 = 12
 HOLD_ON_OFFBOARD_LOSS = 5  # COM_OBL_RC_ACT: 5 = Hold (0, the default, is Position mode)
@@ -98,6 +98,10 @@ class Px4(Profile):
                 "after offboard loss: Hold (the default 0, Position mode, sinks without RC)",
             ),
         ]  # fmt: skip
+
+    def loss_hold(self, options: LinkOptions) -> LossHold | None:
+        """COM_OF_LOSS_T after the last setpoint, Hold (COM_OBL_RC_ACT, as set at connect)."""
+        return LossHold(FlightMode.HOLD, options.offboard_loss_timeout_s)
 
     def takeoff_params(self, altitude_m: float, ground_amsl_m: float | None) -> tuple[float, ...]:
         """param7 is AMSL: from where the vehicle stands now, not its boot-time home."""

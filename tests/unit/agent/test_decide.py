@@ -19,11 +19,11 @@ import pytest
 
 from swarmctl.agent import decide as core
 from swarmctl.agent.decide import Hold, Op, Phase
-from swarmctl.agent.phases import AIRBORNE
+from swarmctl.agent.phases import AIRBORNE, Custody
 from swarmctl.config import load_config
 from swarmctl.geo import Enu
 from swarmctl.gossip.messages import Action
-from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
+from swarmctl.vehicle.types import FlightMode, LandedState, LossHold, Telemetry
 
 SETTINGS = load_config("configs/live.yaml").agent
 ME = 3
@@ -49,6 +49,7 @@ def telemetry(
 
 
 ON_GROUND = {"landed": LandedState.ON_GROUND, "armed": False, "alt": 0.0}
+LOSS = LossHold(FlightMode.HOLD, 0.5)  # PX4: Hold 0.5 s after the last setpoint
 
 
 @dataclass
@@ -64,6 +65,7 @@ class Drive:
     actions: list[core.Do] = field(default_factory=list)
 
     ignore_failsafe: bool = False  # link.autopilot_failsafe: ignore
+    loss: LossHold | None = None  # the autopilot's loss hold (PX4: LOSS)
 
     def __post_init__(self) -> None:
         settings = msgspec.structs.replace(SETTINGS, auto_takeoff=self.auto_takeoff)
@@ -88,7 +90,8 @@ class Drive:
 
     def sense(self, healthy: bool = True, fresh: bool = True, streaming: bool | None = None,
               network: bool = True, root_known: bool | None = None, root_lost: bool = False,
-              others: bool = True, duplicate: bool = False) -> list[core.Do]:  # fmt: skip
+              others: bool = True, duplicate: bool = False, silence: float = 0.0,
+              notice: str = "") -> list[core.Do]:  # fmt: skip
         tel = self.tel()
         root_known = self.root_known if root_known is None else root_known
         if streaming is None:  # the link streams while the vehicle is in GUIDED/OFFBOARD
@@ -97,7 +100,7 @@ class Drive:
             now=self.now, mono=self.mono, tel=tel if fresh and healthy else None, latest=tel,
             link_healthy=healthy, streaming=streaming, heard_network=network,
             root_known=root_known, root_lost=root_lost, others_in_channel=others,
-            duplicate_id=duplicate,
+            duplicate_id=duplicate, silence_s=silence, notice=notice,
         ))  # fmt: skip
 
     def tick(self, seconds: float, **kw) -> list[core.Do]:
@@ -109,12 +112,16 @@ class Drive:
         return out
 
     def end(self, op: Op, ok: bool = True, reason: str = "", cancelled: bool = False,
-            seq: int | None = None, failsafe: str = "") -> list[core.Do]:  # fmt: skip
+            seq: int | None = None, failsafe: str = "",
+            custody: Custody = Custody.NONE) -> list[core.Do]:  # fmt: skip
+        """``op`` ended (a connect's: with the autopilot's failsafe problem, the recorded
+        custody, and the loss hold of ``self.loss``)."""
         running = self.state.running
         assert seq is not None or (running is not None and running.op is op), (op, running)
+        connection = core.Connection(failsafe, self.loss, custody) if op is Op.CONNECT else None
         return self.feed(core.OpDone(
             seq=seq if seq is not None else running.seq, op=op, now=self.now, mono=self.mono,
-            ok=ok, reason=reason, cancelled=cancelled, latest=self.tel(), failsafe=failsafe,
+            ok=ok, reason=reason, cancelled=cancelled, latest=self.tel(), connection=connection,
         ))  # fmt: skip
 
     def command(self, action: Action, is_root: bool = False, **kw) -> list[core.Do]:
@@ -122,10 +129,10 @@ class Drive:
                                         is_root=is_root, channel=0, **kw))  # fmt: skip
 
     # --- getting somewhere ----------------------------------------------------------------
-    def connected(self, **vehicle) -> Drive:
+    def connected(self, custody: Custody = Custody.NONE, **vehicle) -> Drive:
         self.vehicle = vehicle or dict(ON_GROUND)
         assert started(self.sense()) == [Op.CONNECT]
-        self.end(Op.CONNECT)
+        self.end(Op.CONNECT, custody=custody)
         return self
 
     def flying(self, monitoring: bool = True) -> Drive:
@@ -167,10 +174,13 @@ class Drive:
                                      Action.RTL: FlightMode.RTL}[action]}  # fmt: skip
             self.end(op)
             return self
-        assert phase is Phase.PILOT
-        self.vehicle = {"mode": FlightMode.MANUAL, "rc_link": True}
+        if phase is Phase.AUTOPILOT_FAILSAFE:
+            self.vehicle = {"mode": FlightMode.HOLD, "failsafe": True}
+        else:
+            assert phase is Phase.PILOT
+            self.vehicle = {"mode": FlightMode.MANUAL, "rc_link": True}
         self.tick(1.4)
-        assert self.state.phase is Phase.PILOT
+        assert self.state.phase is phase
         return self
 
 
@@ -187,29 +197,52 @@ def logged(actions: list[core.Do]) -> list[str]:
 
 
 # --- connecting ------------------------------------------------------------------------------
+HOLD, FAILSAFE_HOLD = {"mode": FlightMode.HOLD}, {"mode": FlightMode.HOLD, "failsafe": True}
+C = Custody
+
+
 @pytest.mark.parametrize(
-    ("vehicle", "phase", "then"),
+    ("vehicle", "custody", "loss", "phase", "then"),
     [
-        (ON_GROUND, Phase.ON_GROUND, []),
-        ({"mode": FlightMode.GUIDED}, Phase.CONNECTING, [Op.RESUME]),  # rejoins
-        ({"mode": FlightMode.HOLD}, Phase.CONNECTING, [Op.RESUME]),
-        ({"mode": FlightMode.MANUAL, "rc_link": False}, Phase.CONNECTING, [Op.RESUME]),
-        ({"mode": FlightMode.MANUAL, "rc_link": True}, Phase.PILOT, []),
-        ({"mode": FlightMode.RTL}, Phase.RETURNING, []),
-        ({"mode": FlightMode.LAND}, Phase.LANDING, []),
+        (ON_GROUND, C.STREAMING, LOSS, Phase.ON_GROUND, []),
+        ({"mode": FlightMode.GUIDED}, C.NONE, None, Phase.CONNECTING, [Op.RESUME]),  # rejoins
+        ({"mode": FlightMode.GUIDED}, C.RELEASED, None, Phase.PILOT, []),  # given up before
+        # a hold: whose it is comes from the previous agent's record, not from the mode
+        (HOLD, C.NONE, None, Phase.PILOT, []),  # nothing known: someone else's
+        (FAILSAFE_HOLD, C.NONE, LOSS, Phase.AUTOPILOT_FAILSAFE, []),
+        (HOLD, C.HELD, None, Phase.CONNECTING, [Op.RESUME]),  # its own hold (an exit hold)
+        (HOLD, C.HELD_FOR_OPERATOR, None, Phase.HOLDING, []),  # the operator's: it stays
+        (FAILSAFE_HOLD, C.STREAMING, LOSS, Phase.CONNECTING, [Op.RESUME]),  # PX4, agent died
+        (HOLD, C.STREAMING, None, Phase.PILOT, []),  # ArduCopter: BRAKE/LOITER is someone's
+        (HOLD, C.RELEASED, LOSS, Phase.PILOT, []),  # a pilot had it when the agent ended
+        (FAILSAFE_HOLD, C.RELEASED, LOSS, Phase.AUTOPILOT_FAILSAFE, []),  # a geofence Hold
+        (HOLD, C.AUTO, LOSS, Phase.PILOT, []),  # in its RTL, now held: not by it
+        # PX4's Position fallback with no transmitter (nobody flies it, it sinks)
+        ({"mode": FlightMode.MANUAL, "rc_link": False}, C.STREAMING, LOSS, Phase.CONNECTING,
+         [Op.RESUME]),
+        ({"mode": FlightMode.MANUAL, "rc_link": False}, C.NONE, LOSS, Phase.PILOT, []),
+        ({"mode": FlightMode.MANUAL, "rc_link": True}, C.STREAMING, LOSS, Phase.PILOT, []),
+        ({"mode": FlightMode.RTL}, C.RELEASED, None, Phase.RETURNING, []),
+        ({"mode": FlightMode.LAND}, C.NONE, None, Phase.LANDING, []),
     ],
 )
-def test_a_connected_vehicle_is_taken_up_where_it_is(vehicle, phase, then):
-    d = Drive()
+def test_a_connected_vehicle_is_taken_up_where_it_is(vehicle, custody, loss, phase, then):
+    d = Drive(loss=loss)
     d.vehicle = vehicle
     assert started(d.sense()) == [Op.CONNECT]
     assert d.sense() == []  # one connect at a time
-    out = d.end(Op.CONNECT)
+    out = d.end(Op.CONNECT, custody=custody)
     assert any(isinstance(a, core.Present) and a.alive for a in out)
     assert d.state.phase is phase and started(out) == then
+    if phase is Phase.HOLDING:
+        assert d.state.hold is Hold.COMMAND and d.state.custody is C.HELD_FOR_OPERATOR
+        assert d.tick(2.0) == []  # no rejoin from the operator's hold
+    if phase in (Phase.PILOT, Phase.AUTOPILOT_FAILSAFE):
+        assert d.state.custody is C.RELEASED and d.state.why
+        assert started(d.tick(2.0)) == []  # hands off
     if then:
         d.end(Op.RESUME)
-        assert d.state.phase is Phase.JOINING
+        assert d.state.phase is Phase.JOINING and d.state.custody is C.STREAMING
 
 
 def test_a_resume_that_fails_while_connecting_connects_again():
@@ -433,23 +466,45 @@ def test_a_leaving_drone_refuses_resume():
 
 
 @pytest.mark.parametrize(
-    ("vehicle", "phase", "resumes"),
+    ("vehicle", "loss", "silence", "phase", "resumes"),
     [
-        ({"mode": FlightMode.HOLD, "failsafe": True}, Phase.HOLDING, True),  # PX4 Hold
-        ({"mode": FlightMode.MANUAL, "rc_link": False}, Phase.HOLDING, True),  # no RC
-        ({"mode": FlightMode.MANUAL, "rc_link": True}, Phase.PILOT, False),  # a pilot
-        ({"mode": FlightMode.HOLD}, Phase.PILOT, False),  # a pilot's hold
+        # PX4's offboard-loss Hold after this agent's own 0.4 s silence: its own stall
+        (FAILSAFE_HOLD, LOSS, 0.4, Phase.HOLDING, True),
+        # the same Hold while it streamed without a gap: a geofence, a battery, a data link
+        (FAILSAFE_HOLD, LOSS, 0.1, Phase.AUTOPILOT_FAILSAFE, False),
+        ({"mode": FlightMode.RTL, "failsafe": True}, LOSS, 0.6, Phase.AUTOPILOT_FAILSAFE, False),
+        (HOLD, LOSS, 0.1, Phase.PILOT, False),  # a pilot's or a ground station's Hold
+        (HOLD, None, 2.0, Phase.PILOT, False),  # ArduCopter: its GUIDED only stops, no hold
+        (FAILSAFE_HOLD, None, 2.0, Phase.AUTOPILOT_FAILSAFE, False),
+        ({"mode": FlightMode.MANUAL, "rc_link": False}, LOSS, 1.0, Phase.PILOT, False),
+        ({"mode": FlightMode.MANUAL, "rc_link": True}, LOSS, 0.0, Phase.PILOT, False),
     ],
 )
-def test_a_mode_it_did_not_choose_is_the_autopilots_failsafe_or_a_pilot(vehicle, phase, resumes):
-    d = Drive().flying()
+def test_a_mode_it_did_not_choose_is_taken_back_only_after_its_own_stall(
+    vehicle, loss, silence, phase, resumes
+):
+    d = Drive(loss=loss).flying()
     d.vehicle = vehicle
-    assert d.tick(0.8) == []  # within a second of its own last change: not judged yet
-    out = d.tick(0.6)
+    assert d.tick(0.8, silence=silence) == []  # within a second of its own change: not judged
+    out = d.tick(0.6, silence=silence, notice="Geofence violated")
     assert d.state.phase is phase
     assert (started(out) == [Op.RESUME]) is resumes
     if resumes:
-        assert d.state.hold is Hold.AUTOPILOT_FAILSAFE
+        assert d.state.hold is Hold.STALLED and d.state.custody is C.HELD
+        d.vehicle = {}
+        d.end(Op.RESUME)
+        assert d.state.phase is Phase.JOINING
+        return
+    assert d.state.custody is C.RELEASED
+    if phase is Phase.AUTOPILOT_FAILSAFE:
+        assert d.state.why == "Geofence violated"  # the autopilot's own word
+    else:
+        assert d.state.why == f"{vehicle['mode'].value} chosen by someone else"
+    assert started(d.tick(3.0, silence=silence)) == []  # hands off until an operator's resume
+    assert started(d.command(Action.RESUME)) == [Op.RESUME]
+    d.vehicle = {}
+    d.end(Op.RESUME)
+    assert d.state.phase is Phase.JOINING and d.state.why == ""
 
 
 def test_landed_and_disarmed_after_a_flight_is_on_the_ground_not_a_pilot():
@@ -467,18 +522,20 @@ def test_root_lost_elects_unless_alone():
 
 # --- the vehicle link ----------------------------------------------------------------------
 @pytest.mark.parametrize(
-    ("vehicle", "phase", "resumes"),
+    ("vehicle", "loss", "phase", "resumes"),
     [
-        ({"mode": FlightMode.GUIDED}, Phase.HOLDING, True),
-        ({"mode": FlightMode.HOLD}, Phase.HOLDING, True),
-        ({"mode": FlightMode.RTL}, Phase.RETURNING, False),
-        ({"mode": FlightMode.LAND}, Phase.LANDING, False),
-        ({"mode": FlightMode.MANUAL, "rc_link": True}, Phase.PILOT, False),
-        (ON_GROUND, Phase.ON_GROUND, False),
+        ({"mode": FlightMode.GUIDED}, None, Phase.HOLDING, True),
+        (FAILSAFE_HOLD, LOSS, Phase.HOLDING, True),  # PX4: the Hold its lost setpoints caused
+        (HOLD, None, Phase.PILOT, False),  # ArduCopter: someone else's BRAKE or LOITER
+        (FAILSAFE_HOLD, None, Phase.AUTOPILOT_FAILSAFE, False),
+        ({"mode": FlightMode.RTL}, None, Phase.RETURNING, False),
+        ({"mode": FlightMode.LAND}, None, Phase.LANDING, False),
+        ({"mode": FlightMode.MANUAL, "rc_link": True}, None, Phase.PILOT, False),
+        (ON_GROUND, None, Phase.ON_GROUND, False),
     ],
 )
-def test_a_silent_vehicle_heard_again_is_taken_up_as_its_mode_says(vehicle, phase, resumes):
-    d = Drive().flying()
+def test_a_silent_vehicle_heard_again_is_taken_up_as_its_mode_says(vehicle, loss, phase, resumes):
+    d = Drive(loss=loss).flying()
     d.command(Action.HOLD)  # an operation under way is cancelled
     d.wait(0.2)
     out = d.sense(healthy=False)
@@ -556,6 +613,10 @@ EXPECTED = {  # phase -> action -> the answer, or None: an operation starts
     },
     Phase.PILOT: {
         Action.TAKEOFF: (True, "already airborne (pilot)"), Action.HOLD: None,
+        Action.RESUME: None, Action.LAND: None, Action.RTL: None,
+    },
+    Phase.AUTOPILOT_FAILSAFE: {
+        Action.TAKEOFF: (True, "already airborne (autopilot_failsafe)"), Action.HOLD: None,
         Action.RESUME: None, Action.LAND: None, Action.RTL: None,
     },
     Phase.TAKING_OFF: {
@@ -700,6 +761,30 @@ def test_someone_elses_mode_is_a_pilot_in_every_phase(phase):
     d.vehicle = {"mode": FlightMode.MANUAL, "rc_link": True}
     d.tick(1.4)
     assert d.state.phase is Phase.PILOT
+
+
+@pytest.mark.parametrize(
+    "phase",
+    [Phase.JOINING, Phase.MONITORING, Phase.HOLDING, Phase.RETURNING, Phase.LANDING, Phase.PILOT],
+)
+def test_the_autopilots_failsafe_is_hands_off_in_every_phase(phase):
+    d = Drive(loss=LOSS).reach(phase)
+    # a mode it did not expect there: a battery failsafe's LAND, a geofence's Hold
+    mode = FlightMode.HOLD if phase in (Phase.RETURNING, Phase.LANDING) else FlightMode.LAND
+    d.vehicle = {"mode": mode, "failsafe": True}
+    d.tick(1.4, notice="Battery failsafe")
+    assert d.state.phase is Phase.AUTOPILOT_FAILSAFE and d.state.why == "Battery failsafe"
+    d.vehicle = {"mode": mode}  # the failsafe over, the mode someone else's now
+    d.tick(0.4)
+    assert d.state.phase is Phase.PILOT
+
+
+def test_a_failsafe_during_the_takeoff_is_hands_off():
+    d = Drive().connected()
+    d.command(Action.TAKEOFF)
+    d.vehicle = {"mode": FlightMode.HOLD, "failsafe": True, "alt": 5.0}
+    d.end(Op.TAKEOFF)
+    assert d.state.phase is Phase.AUTOPILOT_FAILSAFE
 
 
 # --- the force loop's turn --------------------------------------------------------------------

@@ -283,7 +283,7 @@ function tables(f) {
   $("link-count").textContent = f.link_count > f.links.length / 2
     ? `${f.link_count} links (${f.links.length / 2} drawn: spanning + nearest)` : `${f.link_count} links`;
   $("drones").tBodies[0].innerHTML = rows.map((d) => `<tr data-id="${d.id}" class="${d.status}">` +
-    `<td>${d.id}</td><td>${d.ch}</td><td>${esc(d.phase)}</td><td>${esc(d.mode)}</td><td>${d.batt === null ? "-" : Math.round(d.batt * 100) + "%"}</td>` +
+    `<td>${d.id}</td><td>${d.ch}</td><td title="${esc(d.why || "")}">${esc(d.phase)}</td><td>${esc(d.mode)}</td><td>${d.batt === null ? "-" : Math.round(d.batt * 100) + "%"}</td>` +
     `<td>${fmt(d.age)}</td><td class="x">${fmt(d.x)}</td><td class="y">${fmt(d.y)}</td><td>${d.status}${d.flags.length ? " " + esc(d.flags.join(",")) : ""}</td></tr>`).join("");
   $("log").innerHTML = f.log.slice().reverse().map((l) => `<li class="${l.ok ? "" : "refused"}">${esc(l.text)}</li>`).join("");
   showSelected();
@@ -306,7 +306,8 @@ function showSelected() {
   el.innerHTML = `drone <b>${d.id}</b> (${d.role}, channel ${d.ch}) ${esc(d.phase)} · ${esc(d.mode)} · ${d.status}<br>` +
     `position (${fmt(d.x)}, ${fmt(d.y)}) m, altitude ${fmt(d.alt)} m, speed ${fmt(Math.hypot(d.vx || 0, d.vy || 0))} m/s<br>` +
     `centre (${fmt(d.cx)}, ${fmt(d.cy)}) · battery ${d.batt === null ? "unknown" : Math.round(d.batt * 100) + "%"} · heard ${fmt(d.age)} s ago` +
-    (d.flags.length ? `<br>flags ${esc(d.flags.join(", "))}` : "");
+    (d.flags.length ? `<br>flags ${esc(d.flags.join(", "))}` : "") +
+    (d.why ? `<br>hands off: ${esc(d.why)} (resume takes it back)` : "");
 }
 
 function showReplay(r) {
