@@ -85,8 +85,8 @@ TRANSITIONS: dict[tuple[Phase, Phase], str] = {
     " or a hold command",
     (Phase.TAKING_OFF, Phase.PILOT): "a pilot took the vehicle during the take-off",
     (Phase.JOINING, Phase.MONITORING): "its root's beacon heard (a root: at once)",
-    (Phase.JOINING, Phase.HOLDING): "hold command, isolated, autopilot failsafe",
-    (Phase.MONITORING, Phase.HOLDING): "hold command, isolated, autopilot failsafe",
+    (Phase.JOINING, Phase.HOLDING): "hold command, isolated, its own stall's hold (taken back)",
+    (Phase.MONITORING, Phase.HOLDING): "hold command, isolated, its own stall's hold (taken back)",
     (Phase.HOLDING, Phase.JOINING): "resume, heard again, entry retried",
     (Phase.PILOT, Phase.JOINING): "resume command",
     (Phase.AUTOPILOT_FAILSAFE, Phase.JOINING): "resume command",
@@ -608,7 +608,8 @@ def _hand_off(
     if phase is Phase.AUTOPILOT_FAILSAFE:
         why = notice or f"the autopilot's failsafe ({tel.mode.value})"
     else:
-        why = f"{tel.mode.value} chosen by someone else"
+        said = f"; autopilot: {notice}" if notice else ""  # what MAVSDK shows of a failsafe
+        why = f"{tel.mode.value} chosen by someone else{said}"
     out.append(Log("hands off until an operator's command", {"mode": tel.mode.value, "why": why},
                    level=logging.WARNING))  # fmt: skip
     return _goto(replace(state, why=why), phase, mono, out)

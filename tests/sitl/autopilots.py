@@ -22,6 +22,7 @@ from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
@@ -99,12 +100,19 @@ class VehicleView:
 
 
 class Observer:
-    """Reads MAVLink connections on a thread and keeps what each vehicle reports."""
+    """Reads MAVLink connections on a thread and keeps what each vehicle reports; also a
+    second ground station on the autopilots' other link (``set_mode``, ``rc_throttle``,
+    ``set_param``), as an operator or a safety pilot's GCS would be."""
+
+    RC_EVERY_S = 0.5  # an RC override is repeated (ArduCopter drops one after RC_OVERRIDE_TIME)
 
     def __init__(self, urls: Sequence[str], position_hz: float = 10.0) -> None:
         self._urls, self._hz = list(urls), position_hz
         self.vehicles: dict[int, VehicleView] = {}
+        self._conns: dict[int, Any] = {}  # sysid -> the connection it is heard on
+        self._rc: dict[int, int] = {}  # sysid -> throttle (ch3) PWM held by override
         self._lock = threading.Lock()
+        self._send_lock = threading.Lock()  # one sender at a time on the connections
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
 
@@ -124,6 +132,39 @@ class Observer:
         with self._lock:
             return self.vehicles.setdefault(sysid, VehicleView(sysid))
 
+    def _conn(self, sysid: int) -> Any:
+        deadline = time.monotonic() + 10.0
+        while (conn := self._conns.get(sysid)) is None:
+            assert time.monotonic() < deadline, f"vehicle {sysid} not heard by the observer"
+            time.sleep(0.1)
+        return conn
+
+    def set_mode(self, sysid: int, *custom: float) -> None:
+        """MAV_CMD_DO_SET_MODE with the autopilot's custom mode numbers (a GCS's switch)."""
+        with self._send_lock:
+            self._conn(sysid).mav.command_long_send(
+                sysid, 1, M.MAV_CMD_DO_SET_MODE, 0, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                *custom, *[0.0] * (6 - len(custom)),
+            )  # fmt: skip
+
+    def set_param(self, sysid: int, name: str, value: float, ptype: int) -> None:
+        with self._send_lock:
+            self._conn(sysid).mav.param_set_send(sysid, 1, name.encode(), value, ptype)
+
+    def rc_throttle(self, sysid: int, pwm: int | None) -> None:
+        """Hold the throttle stick at ``pwm`` (RC override, repeated), None: let go."""
+        with self._send_lock:
+            if pwm is None:
+                self._rc.pop(sysid, None)
+                self._send_rc(sysid, 0)  # 0: back to the radio
+            else:
+                self._rc[sysid] = pwm
+
+    def _send_rc(self, sysid: int, pwm: int) -> None:
+        ignore = 65535  # UINT16_MAX: this channel is not overridden
+        self._conn(sysid).mav.rc_channels_override_send(
+            sysid, 1, ignore, ignore, pwm, *[ignore] * 5)
+
     def _connect(self, url: str):
         while not self._stop.is_set():
             try:
@@ -137,12 +178,20 @@ class Observer:
         if conn is None:
             return
         asked: set[int] = set()
+        rc_at = 0.0
         try:
             while not self._stop.is_set():
+                if time.monotonic() - rc_at > self.RC_EVERY_S:
+                    rc_at = time.monotonic()
+                    with self._send_lock:
+                        for sysid, pwm in self._rc.items():
+                            if self._conns.get(sysid) is conn:
+                                self._send_rc(sysid, pwm)
                 msg = conn.recv_match(blocking=True, timeout=0.2)
                 if msg is None or msg.get_srcComponent() != 1:
                     continue
                 sysid = msg.get_srcSystem()
+                self._conns.setdefault(sysid, conn)
                 if sysid not in asked:  # positions at the rate the judge needs
                     asked.add(sysid)
                     conn.mav.command_long_send(

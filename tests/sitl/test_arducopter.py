@@ -3,7 +3,8 @@
 reports on its second link (SERIAL1). The agents start with the copters, so they meet
 the EKF still settling: ``gcs takeoff --all`` at the first ``on_ground`` must succeed;
 then the lattice and orbits, a relocation followed, a SIGKILLed agent's copter braking on
-GUID_TIMEOUT (set by the agent), a restarted agent rejoining, landing."""
+GUID_TIMEOUT (set by the agent), a restarted agent rejoining, a second ground station's
+BRAKE and LOITER left alone by live and restarted agents, landing."""
 
 from __future__ import annotations
 
@@ -85,6 +86,39 @@ def test_a_killed_agent_brakes_on_guid_timeout(fleet):
 
 def test_a_restarted_agent_rejoins(fleet):
     scenario.rejoins(fleet, 1, timeout_s=90)
+
+
+BRAKE, LOITER, MID_THROTTLE = 17, 5, 1500
+
+
+def test_someone_elses_hold_stands_over_an_agent_restart(fleet):
+    """A second ground station (SERIAL1) puts copter 0 in BRAKE, and copter 2 in LOITER with
+    the throttle stick held at mid, as a safety pilot would (SITL's own throttle, low,
+    makes LOITER descend): each live agent lets go (phase ``pilot``); restarted, neither
+    takes its copter back: both modes stand for 30 s, the copters where they were."""
+    held = {0: BRAKE, 2: LOITER}
+    obs = fleet.observer
+    obs.rc_throttle(fleet.sysids[2], MID_THROTTLE)
+    for i, mode in held.items():
+        obs.set_mode(fleet.sysids[i], mode)
+    wait(lambda: all(obs.vehicle(fleet.sysids[i]).custom_mode == m for i, m in held.items()),
+         10, "BRAKE and LOITER")  # fmt: skip
+    wait(lambda: all(fleet.phases().get(i) == "pilot" for i in held), 10, "the agents let go")
+    for i in held:
+        fleet.kill_agent(i)
+        fleet.start_agent(i)
+    since = time.monotonic()
+    wait(lambda: all(fleet.phases().get(i) == "pilot" for i in held), 60, "restarted: pilot")
+    time.sleep(max(0.0, 30.0 - (time.monotonic() - since)))
+    for i, mode in held.items():
+        v = obs.vehicle(fleet.sysids[i])
+        assert [m for t, m in v.modes if t >= since] == [] and v.custom_mode == mode, v.modes
+        track = fleet.track(i, since)
+        alt = [s.rel_alt_m for s in track]
+        assert max(alt) - min(alt) < 2.0, (i, min(alt), max(alt))  # held where it was
+        assert max(s.speed_h for s in track[10:]) < 1.5
+    assert all(fleet.phases().get(i) == "pilot" for i in held)
+    obs.rc_throttle(fleet.sysids[2], None)
 
 
 def test_lands(fleet):

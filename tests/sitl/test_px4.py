@@ -2,8 +2,8 @@
 ``swarmctl agent`` process, once over the pymavlink adapter and once over MAVSDK; judged
 on PX4's own GCS link. Take-off at the first ``on_ground``, the lattice and orbits
 (R_circle and the orbit speed within 10%), a SIGKILLed agent leaving a hovering drone
-(COM_OBL_RC_ACT set to Hold by the agent), a restarted agent rejoining, landing, and
-taking off again after the landing.
+(COM_OBL_RC_ACT set to Hold by the agent), a restarted agent rejoining, PX4's geofence Hold
+left alone, landing, and taking off again after the landing.
 
 The two fleets fly one after the other: flown at once, six PX4 instances and six agents
 starve this 2-core machine (take-off took 35-40 s instead of 10-16, orbits degraded)."""
@@ -11,13 +11,14 @@ starve this 2-core machine (take-off took 35-40 s instead of 10-16, orbits degra
 from __future__ import annotations
 
 import statistics
+import struct
 import time
 
 import pytest
 
 from swarmctl.vehicle.autopilots.px4 import Px4Auto, Px4Main, px4_custom_mode
 from tests.sitl import scenario
-from tests.sitl.autopilots import Px4Fleet, observing
+from tests.sitl.autopilots import M, Px4Fleet, observing
 from tests.sitl.flight import SitlFlight, homes, wait
 
 pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
@@ -82,6 +83,39 @@ def test_a_killed_agent_leaves_a_hovering_drone(fleet):
 
 def test_a_restarted_agent_rejoins(fleet):
     scenario.rejoins(fleet, 1, timeout_s=90)
+
+
+def bytewise(value: int) -> float:
+    """PX4's integer parameters travel as their bytes in the float (PARAM_ENCODE_BYTEWISE)."""
+    return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
+def test_a_geofence_hold_is_the_autopilots(fleet):
+    """PX4's own geofence (GF_MAX_HOR_DIST from home, GF_ACTION 2: Hold) stops drone 2 while
+    its agent streams: the agent does not take the Hold back (phase autopilot_failsafe,
+    PX4's own word for why), for 10 s, until the operator's command."""
+    sysid, obs = fleet.sysids[2], fleet.observer
+    v = obs.vehicle(sysid)
+    # MAVSDK shows no failsafe flag (heartbeat system status): hands off as ``pilot``
+    hands_off = "autopilot_failsafe" if fleet.adapter == "pymavlink" else "pilot"
+    wait(lambda: fleet.phases().get(2) == "monitoring", 30, "drone 2 monitoring")
+    since = time.monotonic()
+    obs.set_param(sysid, "GF_ACTION", bytewise(2), M.MAV_PARAM_TYPE_INT32)
+    obs.set_param(sysid, "GF_MAX_HOR_DIST", 1.0, M.MAV_PARAM_TYPE_REAL32)
+    try:
+        wait(lambda: v.custom_mode == HOLD, 15, "PX4's geofence Hold")
+        drone = wait(lambda: next((d for d in fleet.status()["drones"] if d["id"] == 2
+                                   and d["phase"] == hands_off), None),
+                     15, f"the agent lets go: {hands_off}")  # fmt: skip
+        print(f"\nPX4 {fleet.adapter} geofence: {drone['why']!r}; texts "
+              f"{[t for at, t in v.texts if at >= since]}")
+        assert drone["why"]  # PX4's STATUSTEXT, or the failsafe flag's mode
+        held_at = time.monotonic()
+        time.sleep(10.0)
+        assert [m for t, m in v.modes if t >= held_at] == [] and v.custom_mode == HOLD
+        assert fleet.phases().get(2) in ("autopilot_failsafe", "pilot")
+    finally:
+        obs.set_param(sysid, "GF_MAX_HOR_DIST", 0.0, M.MAV_PARAM_TYPE_REAL32)
 
 
 def test_lands(fleet):

@@ -499,7 +499,8 @@ def test_a_mode_it_did_not_choose_is_taken_back_only_after_its_own_stall(
     if phase is Phase.AUTOPILOT_FAILSAFE:
         assert d.state.why == "Geofence violated"  # the autopilot's own word
     else:
-        assert d.state.why == f"{vehicle['mode'].value} chosen by someone else"
+        want = f"{vehicle['mode'].value} chosen by someone else; autopilot: Geofence violated"
+        assert d.state.why == want
     assert started(d.tick(3.0, silence=silence)) == []  # hands off until an operator's resume
     assert started(d.command(Action.RESUME)) == [Op.RESUME]
     d.vehicle = {}

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from swarmctl.gcs.observe import format_view, observe
 from swarmctl.gcs.web.frames import FrameSettings, build_frame, links
 from swarmctl.gcs.web.sources import Playback, ReplaySource
 from swarmctl.gossip.messages import (
@@ -181,3 +183,18 @@ def test_playback_plays_pauses_seeks_and_changes_speed():
     for bad in (0.0, 1000.0, math.nan, math.inf):
         with pytest.raises(ValueError, match="speed"):
             p.set_speed(bad)
+
+
+def test_whose_a_hands_off_drone_is_shows_in_the_frame_and_in_gcs_status():
+    """A drone its agent let go (phase autopilot_failsafe) carries why: the map's frame and
+    the ``gcs status`` text both say it; a drone the agent flies says nothing."""
+    taken = msgspec.structs.replace(
+        state(1, 100.0, (50.0, 0.0), flags=int(Flag.LEAVING)),
+        phase="autopilot_failsafe", why="Geofence violated", mode="hold",
+    )  # fmt: skip
+    states = [state(0, 100.0, (0.0, 0.0), role=Role.ROOT), taken]
+    frame = build_frame(states, 100.0, SETTINGS)
+    assert [d["why"] for d in frame["drones"]] == ["", "Geofence violated"]
+    text = format_view(observe(states, 100.0, 60.0)).splitlines()
+    assert text[-1].split()[3] == "autopilot_failsafe" and text[-1].endswith("(Geofence violated)")
+    assert "(" not in text[-2]

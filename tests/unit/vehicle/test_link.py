@@ -8,7 +8,7 @@ import math
 import pytest
 
 from swarmctl.geo import Enu, GeoOrigin
-from swarmctl.vehicle.link import SCHEMES, Broadcast, SetpointGuard, open_link
+from swarmctl.vehicle.link import SCHEMES, Broadcast, SetpointGuard, StatusTexts, open_link
 from swarmctl.vehicle.settings import LinkSettings
 from swarmctl.vehicle.types import CommandDenied, FlightMode, NoHeartbeat
 from tests import virtual_time
@@ -137,3 +137,40 @@ def test_fake_vehicle_can_refuse_and_stay_silent():
             await silent.connect(0.05)
 
     virtual_time.run(main())
+
+
+def test_the_guard_knows_how_long_the_stream_was_silent():
+    """The longest gap between sends in the last 3 s, and since the last one: what tells
+    the agent's own stall from someone else's mode change."""
+    clock = Clock()
+    guard = SetpointGuard(SETTINGS, clock)
+    assert guard.silence() == 0.0  # never sent: no silence of ours
+    for _ in range(20):  # 10 Hz
+        guard.sent()
+        clock.now += 0.1
+    assert guard.silence() == pytest.approx(0.1)
+    clock.now += 0.7  # the process stalled
+    guard.sent()
+    clock.now += 0.05
+    assert guard.silence() == pytest.approx(0.8)
+    clock.now += 3.0  # the stall is old news, but nothing was sent since
+    assert guard.silence() == pytest.approx(3.05)
+    guard.sent()
+    clock.now += 0.1
+    guard.sent()
+    assert guard.silence() == pytest.approx(3.05)  # the gap ended within the window
+    clock.now += 3.1
+    guard.sent()
+    assert guard.silence() == pytest.approx(3.1)
+
+
+def test_the_newest_warning_is_the_notice_for_a_while():
+    clock = Clock()
+    texts = StatusTexts(clock)
+    texts.add("Takeoff detected")  # info: not a notice
+    assert texts.notice == ""
+    texts.add("Geofence violated", warning=True)
+    texts.add("Landing detected")
+    assert texts.notice == "Geofence violated"
+    clock.now += 5.1
+    assert texts.notice == ""  # too old to say why anything happens now
