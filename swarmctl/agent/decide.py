@@ -392,8 +392,7 @@ _CUSTODY = {
 def _keep_custody(state: AgentState) -> AgentState:
     """The custody its phase says (unchanged while the vehicle is not heard)."""
     if state.phase is Phase.HOLDING:
-        held = Custody.HELD_FOR_OPERATOR if state.hold is Hold.COMMAND else Custody.HELD
-        custody = held
+        custody = Custody.HELD_FOR_OPERATOR if state.hold is Hold.COMMAND else Custody.HELD
     else:
         custody = _CUSTODY.get(state.phase, state.custody)
     return state if custody is state.custody else replace(state, custody=custody)

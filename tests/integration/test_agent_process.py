@@ -18,7 +18,6 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from pymavlink import mavutil
 
 from sitl_mock.fleet import FleetConfig
 from sitl_mock.modes import Personality
@@ -27,6 +26,7 @@ from swarmctl.config import load_config
 from swarmctl.demo.local_fleet import consecutive_udp_ports, free_port, mock_origin
 from swarmctl.gossip.keyfiles import init_keys
 from swarmctl.gossip.router import router_config
+from swarmctl.vehicle.pymavlink_link import mavutil  # MAVLink 2, the agent's dialect, first
 
 pytestmark = pytest.mark.timeout(120)
 REPO = Path(__file__).resolve().parents[2]
