@@ -156,6 +156,9 @@ class SitlFlight:
 
     # --- agents ------------------------------------------------------------------------
     def start_agent(self, i: int) -> None:
+        """Agent i (one still running is stopped first: never two on one vehicle)."""
+        if (running := self.agents.pop(i, None)) is not None:
+            _stop(running)
         sets = [f"{k}={json.dumps(v)}" for k, v in self.agent_overrides.get(i, {}).items()]
         args = [
             "agent", "--id", str(i), "--vehicle", self.vehicles[i], "--config", str(self.config),

@@ -116,7 +116,8 @@ def test_someone_elses_hold_stands_over_an_agent_restart(fleet):
         track = fleet.track(i, since)
         alt = [s.rel_alt_m for s in track]
         assert max(alt) - min(alt) < 2.0, (i, min(alt), max(alt))  # held where it was
-        assert max(s.speed_h for s in track[10:]) < 1.5
+        at = fleet.positions(i, since + 5.0)  # BRAKE's own stop (from ~5 m/s) done by then
+        assert np.linalg.norm(at - at[0], axis=1).max() < 3.0, (i, at[0], at[-1])
     assert all(fleet.phases().get(i) == "pilot" for i in held)
     obs.rc_throttle(fleet.sysids[2], None)
 
