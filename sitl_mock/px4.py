@@ -98,6 +98,7 @@ class Px4Rules(AutopilotRules):
             ParamDef("SIH_KDV", REAL32, 1.2),
             ParamDef("MPC_LAND_ALT1", REAL32, 10.0), ParamDef("RTL_RETURN_ALT", REAL32, 60.0),
             ParamDef("COM_OF_LOSS_T", REAL32, 1.0), ParamDef("COM_OBL_RC_ACT", INT32, 0),
+            ParamDef("MPC_ACC_HOR", REAL32, 3.0), ParamDef("MPC_JERK_AUTO", REAL32, 4.0),
             ParamDef("COM_DISARM_LAND", REAL32, 2.0), ParamDef("COM_DISARM_PRFLT", REAL32, 10.0),
             ParamDef("COM_LOW_BAT_ACT", INT32, 0), ParamDef("BAT_LOW_THR", REAL32, 0.15),
             ParamDef("BAT_CRIT_THR", REAL32, 0.07), ParamDef("BAT_EMERGEN_THR", REAL32, 0.05),

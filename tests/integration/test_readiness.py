@@ -113,12 +113,15 @@ def test_px4_arms_again_after_a_landing(mock_fleet, adapter):
     asyncio.run(main())
 
 
+PX4_FAILSAFE = {"COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 5, "MPC_ACC_HOR": 4.0, "MPC_JERK_AUTO": 8.0}
+
+
 @pytest.mark.parametrize(
     ("personality", "adapter", "wanted"),
     [
         (Personality.ARDUCOPTER, pymavlink, {"GUID_TIMEOUT": 0.4}),
-        (Personality.PX4, pymavlink, {"COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 5}),
-        (Personality.PX4, mavsdk, {"COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 5}),
+        (Personality.PX4, pymavlink, PX4_FAILSAFE),
+        (Personality.PX4, mavsdk, PX4_FAILSAFE),
     ],
     ids=["arducopter-pymavlink", "px4-pymavlink", "px4-mavsdk"],
 )

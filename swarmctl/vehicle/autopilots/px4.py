@@ -97,6 +97,14 @@ class Px4(Profile):
                 "COM_OBL_RC_ACT", HOLD_ON_OFFBOARD_LOSS, ParamType.INT32,
                 "after offboard loss: Hold (the default 0, Position mode, sinks without RC)",
             ),
+            FailsafeParam(
+                "MPC_ACC_HOR", options.px4_hold_accel_m_s2, ParamType.REAL32,
+                "Hold brakes this hard (the default 3 m/s^2 stops a dead agent's drone late)",
+            ),
+            FailsafeParam(
+                "MPC_JERK_AUTO", options.px4_hold_jerk_m_s3, ParamType.REAL32,
+                "Hold's braking builds up this fast (the default 4 m/s^3 delays it)",
+            ),
         ]  # fmt: skip
 
     def loss_hold(self, options: LinkOptions) -> LossHold | None:

@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from swarmctl.vehicle.autopilots import PROFILES, ardupilot, for_heartbeat, profile, px4
 from swarmctl.vehicle.autopilots.base import ParamType
 from swarmctl.vehicle.settings import LinkOptions
-from swarmctl.vehicle.types import Autopilot, FlightMode, NotReady
+from swarmctl.vehicle.types import Autopilot, FlightMode, LossHold, NotReady
 
 
 def test_the_heartbeat_picks_the_profile_and_an_unknown_autopilot_has_none():
@@ -66,10 +66,15 @@ def test_only_px4_strands_itself_disarmed_in_offboard():
 
 
 def test_the_failsafe_parameters_carry_the_configured_timeouts():
-    options = LinkOptions(guided_timeout_s=0.7, offboard_loss_timeout_s=0.9)
+    options = LinkOptions(guided_timeout_s=0.7, offboard_loss_timeout_s=0.9,
+                          px4_hold_accel_m_s2=6.0, px4_hold_jerk_m_s3=9.0)  # fmt: skip
     (guid,) = ardupilot.PROFILE.failsafe_params(options)
     assert (guid.name, guid.value, guid.ptype) == ("GUID_TIMEOUT", 0.7, ParamType.REAL32)
-    loss, action = px4.PROFILE.failsafe_params(options)
+    loss, action, accel, jerk = px4.PROFILE.failsafe_params(options)
     assert (loss.name, loss.value) == ("COM_OF_LOSS_T", 0.9)
     assert (action.name, action.value, action.ptype) == ("COM_OBL_RC_ACT", 5, ParamType.INT32)
+    assert (accel.name, accel.value, jerk.name, jerk.value) == (
+        "MPC_ACC_HOR", 6.0, "MPC_JERK_AUTO", 9.0)  # Hold's braking
+    assert px4.PROFILE.loss_hold(options) == LossHold(FlightMode.HOLD, 0.9)
+    assert ardupilot.PROFILE.loss_hold(options) is None  # GUIDED only stops
     assert px4.PROFILE.bytewise_params and not ardupilot.PROFILE.bytewise_params
