@@ -666,6 +666,8 @@ def _succeeded(state: AgentState, d: OpDone, running: Running, out: list[Do]) ->
         state = replace(state, failsafe=c.failsafe, loss=c.loss, custody=custody)
         out.append(Present(True))
         tel = d.latest
+        if tel is not None and is_airborne(tel):  # found flying: once landed, it stays landed
+            state = replace(state, took_off=True)
         phase = found_phase(tel, custody, c.loss) if tel is not None else Phase.ON_GROUND
         if phase is None:
             out.append(Log("vehicle already airborne: rejoining", {"custody": custody.value}))

@@ -433,7 +433,8 @@ def test_coverage_mode_opens_the_net_from_the_roots_time_and_keeps_a_reached_tar
             began = time.time()
             await take_off(fleet, 0, 1)
             root, member = fleet.agents[0], fleet.agents[1]
-            b = await until(lambda: (b := fleet.ground.beacon(0)) and b.lattice_t0 and b)
+            b = await until(lambda: (b := fleet.ground.beacon(0)) and b.lattice_t0 and b,
+                            20.0, why="the root's beacon with its lattice's time")  # a loaded CI
             assert began <= b.lattice_t0 <= time.time()
             # on its own clock (here the same one), less the beacon's delivery delay
             await until(lambda: member.membership.lattice_t0 is not None, why="adopted")

@@ -29,6 +29,7 @@ from pymavlink import mavutil
 
 M = mavutil.mavlink
 STOP_TIMEOUT_S = 10.0
+OBSERVER_SYSID = 250  # the observer's (a second ground station's) MAVLink system id
 ARDUCOPTER_ENV = "SWARMCTL_ARDUCOPTER_SITL"
 PX4_ENV = "SWARMCTL_PX4_SITL"
 
@@ -168,7 +169,8 @@ class Observer:
     def _connect(self, url: str):
         while not self._stop.is_set():
             try:
-                return mavutil.mavlink_connection(url, source_system=250, source_component=190)
+                return mavutil.mavlink_connection(
+                    url, source_system=OBSERVER_SYSID, source_component=190)
             except OSError:  # the SITL is not listening yet
                 time.sleep(0.5)
         return None

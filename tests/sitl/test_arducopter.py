@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from tests.sitl import scenario
-from tests.sitl.autopilots import ArduCopterFleet, observing
+from tests.sitl.autopilots import OBSERVER_SYSID, ArduCopterFleet, M, observing
 from tests.sitl.flight import REPO, SitlFlight, homes, wait
 
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
@@ -98,6 +98,11 @@ def test_someone_elses_hold_stands_over_an_agent_restart(fleet):
     takes its copter back: both modes stand for 30 s, the copters where they were."""
     held = {0: BRAKE, 2: LOITER}
     obs = fleet.observer
+    # ArduCopter takes RC overrides only from its own ground station (MAV_GCS_SYSID since
+    # 4.7, SYSID_MYGCS before; the other name is unknown there and ignored)
+    for name in ("MAV_GCS_SYSID", "SYSID_MYGCS"):
+        obs.set_param(fleet.sysids[2], name, OBSERVER_SYSID, M.MAV_PARAM_TYPE_INT16)
+    time.sleep(0.5)
     obs.rc_throttle(fleet.sysids[2], MID_THROTTLE)
     for i, mode in held.items():
         obs.set_mode(fleet.sysids[i], mode)

@@ -245,6 +245,16 @@ def test_a_connected_vehicle_is_taken_up_where_it_is(vehicle, custody, loss, pha
         assert d.state.phase is Phase.JOINING and d.state.custody is C.STREAMING
 
 
+def test_auto_takeoff_never_takes_off_again_a_drone_it_found_flying():
+    """A restarted agent with auto_takeoff finds its drone airborne (a pilot's): once that
+    drone lands, it stays landed, as one the agent flew itself."""
+    d = Drive(auto_takeoff=True)
+    d.connected(custody=C.RELEASED, mode=FlightMode.HOLD)
+    assert d.state.phase is Phase.PILOT and d.state.took_off
+    d.vehicle = dict(ON_GROUND)
+    assert started(d.tick(3.0)) == [] and d.state.phase is Phase.ON_GROUND
+
+
 def test_a_resume_that_fails_while_connecting_connects_again():
     d = Drive()
     d.vehicle = {"mode": FlightMode.GUIDED}
