@@ -24,6 +24,14 @@ from dataclasses import dataclass, field, replace
 
 from swarmctl.agent.phases import AIRBORNE, HANDS_OFF, VF_PHASES, Custody, Phase
 from swarmctl.agent.settings import AgentSettings
+from swarmctl.agent.whose import (
+    AUTOPILOT_FLIES,
+    battery_low,
+    found_phase,
+    is_airborne,
+    own_stall,
+    theirs,
+)
 from swarmctl.gossip.messages import Action as Ask
 from swarmctl.gossip.messages import Role
 from swarmctl.vehicle.types import FlightMode, LandedState, LossHold, Telemetry
@@ -41,10 +49,6 @@ class Hold(enum.StrEnum):
 
 # holds the agent entered on its way (back) into velocity control: retried until it is in
 REJOIN_HOLDS = frozenset({Hold.TAKEOFF_FAILED, Hold.LINK_RESTORED, Hold.STALLED})
-# a setpoint silence at least this fraction of the autopilot's loss timeout, just before it
-# left velocity control for its loss hold, is this agent's own stall (a 10 Hz stream is
-# never silent for a quarter of a second unless its process stalled)
-OWN_STALL = 0.5
 # the modes such a hold may show (the take-off's, the hold's, the one it is entering)
 ENTRY_MODES = frozenset({FlightMode.HOLD, FlightMode.GUIDED, FlightMode.TAKEOFF})
 
@@ -729,9 +733,7 @@ def _taken_during_takeoff(tel: Telemetry | None) -> Phase | None:
         return Phase.AUTOPILOT_FAILSAFE
     if tel.mode in ENTRY_MODES or tel.mode is FlightMode.UNKNOWN:
         return None
-    return {FlightMode.RTL: Phase.RETURNING, FlightMode.LAND: Phase.LANDING}.get(
-        tel.mode, theirs(tel)
-    )
+    return AUTOPILOT_FLIES.get(tel.mode, theirs(tel))
 
 
 # --- commands ----------------------------------------------------------------------------
@@ -803,59 +805,6 @@ def already(state: AgentState, action: Ask, duplicate_id: bool, me: int) -> tupl
     if action is Ask.RESUME and state.leaving:
         return False, "leaving the network (low battery)"
     return None
-
-
-# --- what the vehicle says ---------------------------------------------------------------
-def battery_low(tel: Telemetry, settings: AgentSettings) -> bool:
-    b = tel.battery_remaining
-    return math.isfinite(b) and b < settings.low_battery
-
-
-def is_airborne(tel: Telemetry) -> bool:
-    if tel.landed is LandedState.UNKNOWN:
-        return tel.altitude_rel_m > 2.0
-    return tel.landed is not LandedState.ON_GROUND
-
-
-def own_stall(loss: LossHold | None, tel: Telemetry, silence_s: float) -> bool:
-    """A live agent's drone left velocity control for the hold the autopilot takes when the
-    setpoints stop, and they had stopped for long enough just before: this agent's own
-    stall caused it (its process starved), not a pilot or another failsafe."""
-    return loss is not None and tel.mode is loss.mode and silence_s >= OWN_STALL * loss.timeout_s
-
-
-def theirs(tel: Telemetry) -> Phase:
-    """Whose a mode this agent did not choose is: the autopilot's failsafe's when it says
-    one acts (heartbeat CRITICAL), else a pilot's (or another ground station's)."""
-    return Phase.AUTOPILOT_FAILSAFE if tel.failsafe else Phase.PILOT
-
-
-def found_phase(tel: Telemetry, custody: Custody, loss: LossHold | None) -> Phase | None:
-    """What a vehicle heard again (a connect, a restart, a link back) is doing, as a phase;
-    None: take control back. Its RTL or landing is followed. Taken back: GUIDED/OFFBOARD,
-    a hold of this agent's own, and the loss hold a dead agent leaves (custody streaming,
-    the autopilot's loss mode), or a stick mode with no transmitter a dead agent's PX4
-    may fall back to (nobody flies it, and it sinks). The hold an operator commanded
-    stays (HOLDING); any other mode, or whatever the drone does once custody was given
-    up, is someone else's (``theirs``)."""
-    if not is_airborne(tel):
-        return Phase.ON_GROUND
-    mode = tel.mode
-    if mode in (FlightMode.RTL, FlightMode.LAND):
-        return Phase.RETURNING if mode is FlightMode.RTL else Phase.LANDING
-    if custody is Custody.RELEASED:
-        return theirs(tel)
-    streaming = custody is Custody.STREAMING
-    if mode is FlightMode.GUIDED:
-        return None
-    if mode is FlightMode.HOLD:
-        if custody is Custody.HELD_FOR_OPERATOR:
-            return Phase.HOLDING
-        if custody is Custody.HELD or (streaming and loss is not None and loss.mode is mode):
-            return None
-    if mode is FlightMode.MANUAL and streaming and tel.rc_link is False:
-        return None
-    return theirs(tel)
 
 
 def transition_table() -> str:

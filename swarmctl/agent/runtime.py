@@ -29,6 +29,7 @@ from swarmctl.agent.decide import AgentState, CommandIn, Period, Rules, Sense
 from swarmctl.agent.membership import Membership
 from swarmctl.agent.operations import Operations
 from swarmctl.agent.phases import HANDS_OFF, VF_PHASES, LoopStats, Phase
+from swarmctl.agent.whose import battery_low
 from swarmctl.config import Config
 from swarmctl.gossip.messages import Ack, Command, Flag, NodeState, RootBeacon, in_network
 from swarmctl.gossip.node import GossipNode
@@ -257,7 +258,7 @@ class Agent:
             flags |= Flag.ON_GROUND
         if not fresh:
             flags |= Flag.VEHICLE_LINK_LOST  # heartbeats but no position: do not count on it
-        if core.battery_low(tel, self.settings):
+        if battery_low(tel, self.settings):
             flags |= Flag.LOW_BATTERY
         pos = (p.east_m, p.north_m)
         return NodeState(
