@@ -42,9 +42,10 @@ class LinkOptions(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     guided_timeout_s: Annotated[float, Meta(ge=0.1, le=5.0)] = 0.4  # ArduCopter GUID_TIMEOUT
     offboard_loss_timeout_s: Annotated[float, Meta(ge=0.1, le=5.0)] = 0.5  # PX4 COM_OF_LOSS_T
     # PX4's Hold brakes with its auto modes' horizontal acceleration and jerk: its defaults
-    # (3 m/s^2, 4 m/s^3) left a dead agent's drone above 0.5 m/s for 4-6 s from 5.8 m/s
-    px4_hold_accel_m_s2: Annotated[float, Meta(ge=1.0, le=15.0)] = 4.0  # PX4 MPC_ACC_HOR
-    px4_hold_jerk_m_s3: Annotated[float, Meta(ge=1.0, le=80.0)] = 8.0  # PX4 MPC_JERK_AUTO
+    # (3 m/s^2, 4 m/s^3) left a dead agent's drone above 0.5 m/s for 4.4-5.8 s from a
+    # 5.4 m/s orbit; 5 and 30 stop it in 3.1-3.9 s (docs/real_drones.md)
+    px4_hold_accel_m_s2: Annotated[float, Meta(ge=1.0, le=15.0)] = 5.0  # PX4 MPC_ACC_HOR
+    px4_hold_jerk_m_s3: Annotated[float, Meta(ge=1.0, le=80.0)] = 30.0  # PX4 MPC_JERK_AUTO
 
 
 class LinkSettings(LinkOptions, frozen=True, kw_only=True, forbid_unknown_fields=True):

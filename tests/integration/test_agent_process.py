@@ -116,7 +116,7 @@ def test_a_dead_agents_drone_is_its_failsafes_then_a_restart_takes_back_only_tha
         killed = time.monotonic()
         if personality is Personality.PX4:  # offboard loss after 0.5 s: Hold
             assert (param("COM_OF_LOSS_T"), param("COM_OBL_RC_ACT")) == (0.5, 5)  # the agent's
-            assert (param("MPC_ACC_HOR"), param("MPC_JERK_AUTO")) == (4.0, 8.0)
+            assert (param("MPC_ACC_HOR"), param("MPC_JERK_AUTO")) == (5.0, 30.0)
             until(lambda: "LOITER" in mode(), 0.5 + 3.0, "PX4's offboard-loss Hold")
             assert fleet.call(lambda: ap().failsafe) == "offboard signal lost"
         else:  # GUIDED velocity timeout (0.4 s, set by the agent): the copter stops

@@ -94,7 +94,9 @@ def test_only_the_hold_its_own_stall_caused_is_taken_back(caplog):
             assert link.mode is FlightMode.HOLD and agent.phase is Phase.AUTOPILOT_FAILSAFE
             assert (await fleet.send(0, Action.RESUME)).ok  # the operator takes it back
             await until(lambda: agent.phase is Phase.MONITORING, why="resumed")
-            assert link.mode is FlightMode.GUIDED and fleet.state(0).why == ""
+            assert link.mode is FlightMode.GUIDED
+            # the cleared reason reaches the station with the next state beacon
+            await until(lambda: (s := fleet.state(0)) and s.why == "", why="reason cleared")
 
     asyncio.run(main())
 

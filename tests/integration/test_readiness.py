@@ -113,7 +113,9 @@ def test_px4_arms_again_after_a_landing(mock_fleet, adapter):
     asyncio.run(main())
 
 
-PX4_FAILSAFE = {"COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 5, "MPC_ACC_HOR": 4.0, "MPC_JERK_AUTO": 8.0}
+PX4_FAILSAFE = {
+    "COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 5, "MPC_ACC_HOR": 5.0, "MPC_JERK_AUTO": 30.0
+}  # fmt: skip
 
 
 @pytest.mark.parametrize(

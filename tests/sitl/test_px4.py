@@ -58,11 +58,11 @@ def test_lattice_forms_and_orbits_keep_their_radius_and_speed(fleet):
 
 def test_a_killed_agent_leaves_a_hovering_drone(fleet):
     # PX4's Hold brakes with MPC_ACC_HOR and MPC_JERK_AUTO, which the agent sets at connect
-    # (4 m/s^2, 8 m/s^3; PX4's defaults are 3 and 4): from an orbit at 5.2 m/s below 1 m/s
-    # within ~3.5 s, below 0.5 m/s after 3.9-5.2 s (measured, both adapters; with the
-    # defaults 4-7 s, 6.9 s on a loaded machine). The tail is the velocity integrator,
-    # wound up during the orbit, unwinding: not yet the 4 s ArduCopter shows
-    stop = scenario.killed_agent_stops(fleet, 1, stopped_within_s=6.5)
+    # (5 m/s^2, 30 m/s^3; PX4's defaults 3 and 4 left it above 0.5 m/s for 5.7 s from a
+    # 5.4 m/s orbit): 3.9 s (pymavlink) and 3.2 s (MAVSDK) here, but runs vary by ~1 s
+    # (6 and 20: 4.5 and 3.5 s), so the 4 s ArduCopter shows is not yet a bound
+    # (docs/real_drones.md has the figures)
+    stop = scenario.killed_agent_stops(fleet, 1, stopped_within_s=5.0)
     MEASURED[fleet.adapter].stop = stop
     v = fleet.observer.vehicle(fleet.sysids[1])
     assert v.custom_mode == HOLD, v.modes[-3:]  # PX4's offboard-loss action: Hold
