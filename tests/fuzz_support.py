@@ -66,13 +66,13 @@ def beacon(channel: int = 2, **kw: object) -> list[object]:
 
 def command(target: int = 1, **kw: object) -> list[object]:
     fields = {"id": "cmd-1", "target": target, "action": "hold", "t": time.time(),
-              "point": None, "channel": None}  # fmt: skip
+              "point": None, "channel": None, "key": None}  # every field: one more is too long
     return ["cmd.1", *{**fields, **kw}.values()]
 
 
 def detection(node: int = 2, **kw: object) -> list[object]:
     fields = {"node": node, "t": time.time(), "pos": [1.0, 2.0], "target": [3.0, 4.0],
-              "kind": "event"}  # fmt: skip
+              "kind": "event", "seq": 1, "confidence": 0.5, "sigma_m": 2.0}  # fmt: skip
     return ["detect.1", *{**fields, **kw}.values()]
 
 
@@ -138,6 +138,8 @@ BAD: dict[str, dict[str, list[object]]] = {
     },
     "detection": {
         "node": _IDS, "t": _TIMES, "pos": _VECS, "target": _VECS, "kind": [3, None, _LONG],
+        "seq": [-1, 2**60, 1.5, "1", None], "confidence": [NAN, INF, 1.5, -0.1, "high", None],
+        "sigma_m": [NAN, INF, -1.0, 1e12, None],
     },
     "trace": {
         "node": _IDS, "t": [NAN, INF, "1", None], "phase": [3, None], "neighbours": [-1, 1.5],

@@ -22,6 +22,7 @@ from pathlib import Path
 import msgspec
 
 from swarmctl.agent.control import warm_up
+from swarmctl.agent.outbox import OutboxError
 from swarmctl.agent.phases import Custody
 from swarmctl.agent.runtime import Agent
 from swarmctl.config import Config
@@ -108,12 +109,18 @@ async def start_agents(
     hub.keep_command_key = lambda new: write_file(public, new.public_text(), 0o644)
     agents: list[Agent] = []
     try:
-        for node_id, link, vehicle in zip(ids, links, vehicles, strict=True):
+        for k, (node_id, link, vehicle) in enumerate(zip(ids, links, vehicles, strict=True)):
             reopen = functools.partial(open_link, vehicle, settings)
-            agents.append(Agent(node_id, link, GossipNode.on(hub, node_id), config, reopen=reopen))
-    except BaseException:  # nothing half-done: the session closes
+            gossip = GossipNode.on(hub, node_id)
+            agents.append(Agent(node_id, link, gossip, config, reopen=reopen, port_offset=k))
+    except BaseException as err:  # nothing half-done: the queues and the session close
+        for agent in agents:
+            if agent.reporter is not None:
+                agent.reporter.outbox.close()
         with contextlib.suppress(Exception):
             await asyncio.wait_for(hub.close(), 5.0)
+        if isinstance(err, OutboxError):
+            raise LaunchError(str(err)) from None
         raise
     return agents
 

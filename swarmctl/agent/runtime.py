@@ -7,7 +7,9 @@ returns. Four concurrent loops: the *force* loop asks ``decide`` every dT_m (a
 the *safety* loop turns the newest VF velocity into the setpoint at 10 Hz (separation,
 geofence, altitude layer, S_max) so the link's watchdog sees a live controller; the
 *publish* loop sends the drone's NodeState (and, as root, its RootBeacon); the
-*supervisor* senses the vehicle and the network every 0.2 s for ``decide``. Operations
+*supervisor* senses the vehicle and the network every 0.2 s for ``decide``; with a
+detector, the *reporter* takes its sightings in and sends them until a ground station
+acknowledges them (``reporter.Reporter``, docs/detections.md). Operations
 run one at a time (``operations.Operations``). The network membership takes in what is
 heard as inputs are gathered, and changes otherwise only as ``decide``'s actions are
 performed. An error in one tick is logged and counted; it never stops the loops.
@@ -29,6 +31,7 @@ from swarmctl.agent.decide import AgentState, CommandIn, Period, Rules, Sense
 from swarmctl.agent.membership import Membership
 from swarmctl.agent.operations import Operations
 from swarmctl.agent.phases import HANDS_OFF, VF_PHASES, LoopStats, Phase
+from swarmctl.agent.reporter import reporter_for
 from swarmctl.agent.whose import battery_low
 from swarmctl.config import Config
 from swarmctl.gossip.messages import Ack, Command, Flag, NodeState, RootBeacon, in_network
@@ -52,10 +55,12 @@ class Agent:
         clock: Callable[[], float] = time.time,
         reopen: Callable[[], VehicleLink] | None = None,
         mono: Callable[[], float] = time.monotonic,
+        port_offset: int = 0,
     ) -> None:
         """``clock`` is the fleet's shared clock (circle phase, message times); durations
         run on ``mono``, the clock the link stamps its telemetry with. ``reopen`` makes a
-        fresh link after a failed connect or a released one (None: retry the same)."""
+        fresh link after a failed connect or a released one (None: retry the same).
+        ``port_offset``: its detector port past ``agent.detections.listen`` (launch's)."""
         self.node_id, self.link, self.gossip, self.config = node_id, link, gossip, config
         self._clock, self._mono, self._reopen = clock, mono, reopen
         self.settings = config.agent
@@ -78,6 +83,9 @@ class Agent:
         self.errors = 0
         self._heard: list[NodeState] = []  # what the last supervisor tick heard
         self._beacon_seq = 0
+        self.reporter = reporter_for(
+            node_id, config, gossip, clock, mono, lambda: self.link.latest, port_offset
+        )
 
     # --- the decided state, as the loops and the tests read it ---------------------------
     @property
@@ -115,6 +123,8 @@ class Agent:
                 tasks.create_task(self._every(1.0 / self.settings.state_rate_hz, self.publish))
                 tasks.create_task(self._every(0.2, self.supervise))
                 tasks.create_task(self._force_loop())
+                if self.reporter is not None:
+                    tasks.create_task(self.reporter.run())
         finally:
             await self.operations.close()
 
@@ -283,6 +293,8 @@ class Agent:
 
     # --- decisions and their actions ---------------------------------------------------
     def supervise(self) -> None:
+        if self.reporter is not None:
+            self.reporter.observe(self.link.latest)  # where it was, for its sightings
         self.apply(self.sense())
 
     def apply(self, event: core.Input) -> list[core.Do]:

@@ -48,6 +48,36 @@ class FleetSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         )  # fmt: skip
 
 
+class DetectionSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The drone's own detector (docs/detections.md): where its sightings come from, and
+    how they wait for a ground station's acknowledgement."""
+
+    # "udp": a detector process sends JSON datagrams to ``listen``; "off": none (an
+    # in-process detector may still call Agent.reporter.submit when it is "api")
+    source: Literal["off", "udp", "api"] = "off"
+    # launch (several agents in one process) gives each the next port: the k-th agent
+    # it starts listens on port + k
+    listen: str = "udp://127.0.0.1:14600"
+    max_rate_hz: Annotated[float, Meta(gt=0, le=1000)] = 50.0  # more is a flood: refused
+    queue_size: Annotated[int, Meta(ge=1, le=10_000_000)] = 100_000  # unacknowledged, on disk
+    send_every_s: Annotated[float, Meta(gt=0, le=10)] = 0.2  # sends what is due this often
+    position_sigma_m: NonNegative = 2.0  # the drone's own position error (1 sigma)
+    angle_sigma_deg: NonNegative = 1.0  # a camera ray's direction error (attitude, mount)
+
+    def __post_init__(self) -> None:
+        listen_address(self.listen)
+
+
+def listen_address(url: str) -> tuple[str, int]:
+    """(host, port) of a ``udp://HOST:PORT`` address, or ValueError saying what is wrong."""
+    host, sep, port = url.removeprefix("udp://").rpartition(":")
+    if not url.startswith("udp://") or not sep or not host or not port.isdigit():
+        raise ValueError(f"detections.listen {url!r}: use udp://HOST:PORT")
+    if not 0 < int(port) < 65536:
+        raise ValueError(f"detections.listen {url!r}: the port must be 1-65535")
+    return host, int(port)
+
+
 class AgentSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One drone's behaviour around the VF step (SPEC 6)."""
 
@@ -90,6 +120,7 @@ class AgentSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     # centripetal acceleration, so a lagging velocity loop (PX4) still flies R_circle at
     # the orbit speed; 0 streams the VF velocity of each period unchanged
     orbit_gain: NonNegative = 0.6
+    detections: DetectionSettings = DetectionSettings()
 
     def layer_altitude(self, node_id: int) -> float:
         return self.altitude_m + (node_id % self.layers) * self.layer_step_m

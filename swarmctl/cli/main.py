@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import click
 
-from swarmctl.cli import demo, flying, ground, keys, simulation
+from swarmctl.cli import demo, detections, flying, ground, keys, simulation
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -21,6 +21,7 @@ def cli() -> None:
 for _module in (simulation, flying, demo):
     for _command in _module.COMMANDS:
         cli.add_command(_command)
+ground.gcs.add_command(detections.detections)
 cli.add_command(ground.gcs)
 cli.add_command(keys.keys)
 

@@ -73,6 +73,10 @@ class Keys:
     def all_detections(self) -> str:
         return f"{self.base}/detect/*"
 
+    def detect_ack(self, node: int) -> str:
+        """The ground station's acknowledgements of ``node``'s detections."""
+        return f"{self.base}/detack/{node}"
+
     def trace(self, node: int) -> str:
         return f"{self.base}/trace/{node}"
 

@@ -124,10 +124,25 @@ class Ack(_Message, tag="ack.1"):
 
 class Detection(_Message, tag="detect.1"):
     node: NodeId
-    t: float
+    t: float  # when it was seen (the detector's frame time, Unix seconds)
     pos: Vec2  # where the drone was
     target: Vec2  # where it saw the event
     kind: str = "event"
+    # (seq, confidence, sigma_m came with delivery, as defaults under the same tag: the
+    # simulator's recorded detections still decode)
+    seq: int = 0  # with ``node``, its id: the ground station takes each (node, seq) once
+    confidence: float = 1.0  # the detector's, 0..1
+    sigma_m: float = 0.0  # the place's uncertainty (1 sigma, horizontal), metres
+
+
+class DetectionAck(_Message, tag="detack.1"):
+    """A ground station has stored these detections of ``node``: it may forget them.
+    Signed with the ground station's key: a captured drone must not make others drop
+    what they saw."""
+
+    node: NodeId
+    seqs: list[int]
+    t: float
 
 
 class ControlTrace(_Message, tag="trace.1"):
@@ -148,7 +163,7 @@ class ControlTrace(_Message, tag="trace.1"):
     # an older reader drops new ones, counted as malformed: a debug topic, not flight data)
 
 
-Message = NodeState | RootBeacon | Command | Ack | Detection | ControlTrace
+Message = NodeState | RootBeacon | Command | Ack | Detection | DetectionAck | ControlTrace
 _encoder = msgspec.msgpack.Encoder()
 _decoder = msgspec.msgpack.Decoder(Message)
 _json_decoder = msgspec.json.Decoder(Message)
@@ -194,7 +209,9 @@ def _finite(msg: Message) -> bool:
     elif isinstance(msg, Command):
         values = (msg.t, *(msg.point or ()))
     elif isinstance(msg, Detection):
-        values = (msg.t, *msg.pos, *msg.target)
+        values = (msg.t, *msg.pos, *msg.target, msg.confidence, msg.sigma_m)
+    elif isinstance(msg, DetectionAck):
+        values = (msg.t,)
     elif isinstance(msg, ControlTrace):
         values = (msg.t, *msg.f_circle, *msg.f_formation, *msg.f_cohesion, *msg.v_setpoint)
     else:
@@ -216,6 +233,7 @@ MAX_COUNT = 2**53  # seq, epoch: exact as floats, never reached by counting
 MAX_FLAGS = 2**31
 MAX_BATTERY = 2.0  # 0..1 with slack; NaN (unknown) passes
 MAX_TEXT = 256  # mode, phase, command id, detection kind
+MAX_ACKED = 1024  # detection seqs in one ack
 
 
 def _in(v: Vec2, limit: float) -> bool:
@@ -250,7 +268,13 @@ def sane(msg: Message) -> bool:
     if isinstance(msg, Detection):
         return (
             -t <= msg.t <= t and _in(msg.pos, m) and _in(msg.target, m)
-            and len(msg.kind) <= MAX_TEXT
+            and len(msg.kind) <= MAX_TEXT and 0 <= msg.seq <= MAX_COUNT
+            and 0.0 <= msg.confidence <= 1.0 and 0.0 <= msg.sigma_m <= m
+        )  # fmt: skip
+    if isinstance(msg, DetectionAck):
+        return (
+            -t <= msg.t <= t and len(msg.seqs) <= MAX_ACKED
+            and all(0 <= s <= MAX_COUNT for s in msg.seqs)
         )  # fmt: skip
     if isinstance(msg, ControlTrace):  # the debug topic: finite (a NaN breaks JSON views)
         values = (msg.t, *msg.v_vf, *msg.v_separation, msg.late_s)

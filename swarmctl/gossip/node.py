@@ -23,6 +23,7 @@ from swarmctl.gossip.messages import (
     Command,
     ControlTrace,
     Detection,
+    DetectionAck,
     NodeState,
     RootBeacon,
     decode,
@@ -73,6 +74,7 @@ class GossipNode:
         self._sharded = node_id is not None and hub.settings.sharded(hub.fleet_size)
         self._token: Handle | None = None
         self._queryable: Handle | None = None
+        self._subscriptions: list[Handle] = []  # this node's own (not the hub's shared ones)
         self._cells: set[Cell] = set()
         self._handler: CommandHandler | None = None
         self._answered: OrderedDict[str, Ack] = OrderedDict()  # command id -> its answer
@@ -97,6 +99,9 @@ class GossipNode:
         if self._queryable is not None:
             self._queryable.undeclare()
             self._queryable = None
+        for handle in self._subscriptions:
+            handle.undeclare()
+        self._subscriptions.clear()
         self._hub.use_cells(set(), self._cells)
         self._cells.clear()
         for task in self._tasks:
@@ -205,6 +210,39 @@ class GossipNode:
 
     def on_detection(self, listener: Callable[[Detection], None]) -> None:
         self._hub.detection_listeners.append(listener)
+
+    def publish_detection_ack(self, ack: DetectionAck) -> None:
+        """A ground station's: these detections of ``ack.node`` are stored (signed with
+        its command key, which only ground stations hold)."""
+        if self._hub.command_signer is None:
+            raise GossipError("acknowledging detections needs the ground station's private key")
+        sealed = self._hub.command_signer.seal(encode(ack))
+        self._transport.put(self.keys.detect_ack(ack.node), sealed)
+
+    def on_detection_ack(self, listener: Callable[[DetectionAck], None]) -> None:
+        """A drone's: the ground station's acknowledgements of this node's detections;
+        anything not signed by the ground station, or for another node, is refused."""
+        assert self.node_id is not None, "a ground station has no detections to be acknowledged"
+        me, hub = self.node_id, self._hub
+
+        def heard(key: str, payload: bytes) -> None:
+            if hub.command_verifier is None:
+                hub.refuse("unverifiable (no ground-station key)", key)
+                return
+            try:
+                body = hub.command_verifier.open(payload)
+            except Rejected as r:
+                hub.refuse(r.reason, key)
+                return
+            ack = decode(body)
+            if not isinstance(ack, DetectionAck) or ack.node != me:
+                hub.refuse("mismatched" if ack is not None else "malformed", key)
+            elif not sane(ack):
+                hub.refuse("hostile", key)
+            else:
+                listener(ack)
+
+        self._subscriptions.append(self._transport.subscribe(self.keys.detect_ack(me), heard))
 
     def publish_log(self, msg: Command | Ack) -> None:
         """A copy of a command this ground station sent, or of the Ack it got, for recorders."""

@@ -7,6 +7,7 @@ station commands run as real ``swarmctl gcs`` processes, as an operator would ru
 from __future__ import annotations
 
 import json
+import math
 import os
 import secrets
 import signal
@@ -15,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+import pymap3d
 import pytest
 
 from swarmctl.agent.phases import Phase
@@ -30,8 +32,9 @@ REPO = Path(__file__).resolve().parents[2]
 N = 3
 LIVE = REPO / "configs" / "live.yaml"
 CONFIG = load_config(LIVE).with_overrides(
-    {"agent.auto_takeoff": True, "agent.altitude_m": 8, "agent.layer_step_m": 2}
-)
+    {"agent.auto_takeoff": True, "agent.altitude_m": 8, "agent.layer_step_m": 2,
+     "agent.detections.source": "api"}  # an in-process detector: detections, no UDP port
+)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -246,3 +249,42 @@ def test_keys_rotate_hands_every_drone_the_new_key_and_the_old_one_is_refused(fl
     )
     assert old_station.returncode == 1 and old_station.stdout.count("wrong key") == N, old_station
     flight.fleet.observer.sign_commands_with(new)  # for any test after this one
+
+
+def test_gcs_detections_follow_takes_in_and_acknowledges_a_sighting(flight, tmp_path):
+    """The desk as an operator runs it: a real ``gcs detections --follow`` process over
+    the router; drone 1's detector sees a fire; the desk prints it, keeps it in its file,
+    and the drone's queue empties (acknowledged)."""
+    store = tmp_path / "detections.sqlite"
+    command = [
+        sys.executable, "-m", "swarmctl.cli", "gcs", "--config", str(LIVE),
+        *key_args(flight.fleet.config.fleet), "--set", f"fleet.size={N}",
+        "--connect", flight.fleet.endpoint, "detections", "--store", str(store), "--follow",
+        "--json", "--duration", "6",
+    ]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    desk = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env, cwd=REPO)  # fmt: skip
+    try:
+        assert "taking detections into" in desk.stderr.readline()
+        drone = flight.fleet.agents[1]
+        lat, lon, _ = pymap3d.enu2geodetic(320.0, 330.0, 0.0, *flight.fleet.config.fleet.origin)
+        sighting = {"kind": "fire", "confidence": 0.9, "lat": float(lat), "lon": float(lon)}
+
+        async def see():
+            return drone.reporter.submit(sighting)
+
+        kept = flight.loop.run(see(), 5)
+        assert kept is not None and kept.node == 1
+        flight.wait(lambda: len(drone.reporter.outbox) == 0, 5)
+        out, err = desk.communicate(timeout=30)
+    finally:
+        if desk.poll() is None:
+            desk.kill()
+            desk.wait(10)
+    assert desk.returncode == 0, err
+    (printed,) = [json.loads(line) for line in out.splitlines()]
+    assert (printed["node"], printed["seq"], printed["kind"]) == (1, kept.seq, "fire")
+    assert math.dist((printed["east_m"], printed["north_m"]), (320.0, 330.0)) < 0.01
+    listed = gcs(flight, "detections", "--store", str(store))  # the file, read again
+    assert listed.returncode == 0 and listed.stdout.count("\n") == 1, listed

@@ -6,9 +6,12 @@ errors for bad input."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
+import socket
+import sqlite3
 import subprocess
 import sys
 import time
@@ -16,6 +19,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import pymap3d
 import pytest
 import zenoh
 
@@ -62,12 +66,69 @@ def router() -> str:
         session.close()
 
 
+class Router:
+    """A Zenoh router on ``endpoint`` that can die and come back on the same address."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.endpoint, self._session = endpoint, None
+
+    def start(self) -> None:
+        self._session = zenoh.open(router_config([self.endpoint])[0])
+
+    def stop(self) -> None:
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+
+@pytest.fixture
+def router_at() -> Callable[[str], Iterator[Router]]:
+    @contextmanager
+    def running(endpoint: str) -> Iterator[Router]:
+        r = Router(endpoint)
+        r.start()
+        try:
+            yield r
+        finally:
+            r.stop()
+
+    return running
+
+
 @contextmanager
-def agent(live: Path, port: int, endpoint: str, log: Path) -> Iterator[subprocess.Popen]:
+def desk(live: Path, endpoint: str, store: Path) -> Iterator[subprocess.Popen]:
+    """The ground station's ``gcs detections --follow`` into ``store``; ended on the way
+    out (SIGINT, as Ctrl-C), killed if it does not end."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "swarmctl.cli", "gcs", "--config", str(live), "--set",
+         "fleet.size=1", "--mode", "client", "--connect", endpoint, "detections", "--store",
+         str(store), "--follow"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        assert "taking detections into" in line, line + proc.stderr.read()
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=10)
+
+
+@contextmanager
+def agent(
+    live: Path, port: int, endpoint: str, log: Path, *extra: str
+) -> Iterator[subprocess.Popen]:
     """One ``swarmctl agent`` on vehicle 0, its log in ``log``; killed on the way out."""
     with log.open("a") as out:
         proc = subprocess.Popen(
-            agent_command(live, port, endpoint), stdout=subprocess.DEVNULL, stderr=out,
+            agent_command(live, port, endpoint, *extra), stdout=subprocess.DEVNULL, stderr=out,
             env={**os.environ, "PYTHONPATH": str(REPO)},
         )  # fmt: skip
     try:
@@ -213,4 +274,73 @@ def test_launch_flies_several_agents_and_ctrl_c_holds_them(live_config, router):
         if proc.poll() is None:
             proc.kill()
         proc.wait(timeout=10)
+        fleet.stop()
+
+
+def test_detections_wait_out_a_router_outage_and_a_sigkill(live_config, router_at, tmp_path):
+    """Real processes: an agent on a mock PX4 with a UDP detector, the ground station's
+    desk (``gcs detections --follow``), a Zenoh router. Three sightings made while the
+    router is down arrive once it is back; five made while no desk runs stay on the
+    drone's disk through a SIGKILL and arrive after its restart. Each exactly once."""
+    origin = mock_origin(load_config(live_config))
+    fleet = FleetThread(MockServer(FleetConfig(1, Personality.PX4, origin), base_port=0))
+    fleet.start()
+    port, log = fleet.ports[0], tmp_path / "agent.log"
+    detector, endpoint = free_port(), f"tcp/127.0.0.1:{free_port()}"
+    store, queue = tmp_path / "gcs.sqlite", tmp_path / "drone" / "detections-0.sqlite"
+    sets = ["--set", "agent.detections.source=udp", "--set", "agent.auto_takeoff=false",
+            "--set", f"agent.detections.listen=udp://127.0.0.1:{detector}",
+            "--set", f"agent.state_dir={tmp_path / 'drone'}"]  # fmt: skip
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = 0
+
+    def see(count: int) -> None:
+        nonlocal sent
+        for _ in range(count):
+            sent += 1
+            lat, lon, _ = pymap3d.enu2geodetic(300.0 + sent, 300.0, 0.0, *origin)
+            udp.sendto(json.dumps({"kind": "fire", "confidence": 0.8, "lat": lat,
+                                   "lon": lon}).encode(), ("127.0.0.1", detector))  # fmt: skip
+
+    def queued() -> int:
+        with sqlite3.connect(queue) as db:
+            return db.execute("SELECT COUNT(*) FROM pending").fetchone()[0]
+
+    def stored() -> list[int]:
+        if not store.exists():
+            return []
+        with sqlite3.connect(store) as db:
+            return [s for (s,) in db.execute("SELECT seq FROM reports ORDER BY seq")]
+
+    def ready() -> bool:
+        return "new=on_ground" in log.read_text() if log.exists() else False
+
+    try:
+        with router_at(endpoint) as up, agent(live_config, port, endpoint, log, *sets) as first:
+            with desk(live_config, endpoint, store):
+                until(ready, 40, "the agent on its drone")
+                see(2)
+                until(lambda: stored() == [1, 2], 20, "two sightings stored")
+                up.stop()  # the router dies for 10 s
+                see(3)
+                time.sleep(10.0)
+                up.start()
+                until(lambda: stored() == [1, 2, 3, 4, 5], 40, "the outage's three arrive")
+            until(lambda: queued() == 0, 10, "all acknowledged")
+            see(5)  # no desk runs
+            until(lambda: queued() == 5, 10, "five queued on the drone's disk")
+            first.send_signal(signal.SIGKILL)
+            first.wait(10)
+        assert queued() == 5
+        with (
+            router_at(endpoint), agent(live_config, port, endpoint, log, *sets),
+            desk(live_config, endpoint, store),
+        ):  # fmt: skip
+            until(lambda: stored() == list(range(1, 11)), 40, "the five after the restart")
+            until(lambda: queued() == 0, 15, "all acknowledged")
+        with sqlite3.connect(store) as db:
+            counted = db.execute("SELECT COUNT(*), COUNT(DISTINCT seq) FROM reports").fetchone()
+        assert counted == (10, 10)
+    finally:
+        udp.close()
         fleet.stop()

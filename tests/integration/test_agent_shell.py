@@ -59,6 +59,7 @@ class Fleet:
     ground: GossipNode  # hears everything, sends the commands
     agents: dict[int, Agent]
     tasks: list[asyncio.Task[None]] = field(default_factory=list)
+    bus: MemoryBus = field(default_factory=MemoryBus)  # what they all hear each other on
 
     def link(self, node: int) -> FakeLink:
         link = self.agents[node].link
@@ -91,7 +92,7 @@ async def flying(config: Config, vehicles: dict[int, str]) -> AsyncIterator[Flee
         gossip = GossipNode(MemoryTransport(bus), config.gossip, KEY, node,
                             fleet_size=config.fleet.size, commands=DRONES)  # fmt: skip
         agents[node] = Agent(node, link, gossip, config)
-    fleet = Fleet(ground, agents)
+    fleet = Fleet(ground, agents, bus=bus)
     fleet.tasks = [asyncio.create_task(run_agent(a), name=f"agent {n}") for n, a in agents.items()]
     try:
         yield fleet

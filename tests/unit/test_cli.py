@@ -225,3 +225,31 @@ def test_an_agent_without_the_ground_stations_public_key_does_not_start(tmp_path
     out = run("agent", "--id", "0", "--vehicle", "fake:", "--config", str(config))
     assert out.exit_code == 2 and out.output.count("\n") == 1, out.output
     assert "gcs.pub: cannot read the ground-station public key" in out.output
+
+
+def test_gcs_detections_prints_the_stored_reports(tmp_path):
+    """Without --follow: what the ground station's file holds, as lines or JSON, --since
+    counting seconds back; a file it cannot open is one line and exit code 2."""
+    import time
+
+    from swarmctl.config import load_config
+    from swarmctl.gcs.detections import DetectionStore
+    from swarmctl.gossip.messages import Detection
+
+    origin = load_config(LIVE_YAML).fleet.geo_origin
+    store = DetectionStore(tmp_path / "d.sqlite", origin)
+    for seq, received in ((1, time.time() - 3600), (2, time.time())):
+        seen = Detection(node=4, t=received, pos=(0.0, 0.0), target=(120.0, 80.0), kind="fire",
+                         seq=seq, confidence=0.75, sigma_m=5.0)  # fmt: skip
+        store.take(seen, received)
+    store.close()
+    path = str(tmp_path / "d.sqlite")
+    base = ["gcs", "--config", str(LIVE_YAML), "detections", "--store", path]
+    lines = run(*base).output.splitlines()
+    assert len(lines) == 2 and "drone 4 #1  fire (0.75)" in lines[0] and "+-5 m" in lines[0]
+    out = run(*base, "--json", "--since", "600").output
+    recent = [json.loads(line) for line in out.splitlines()]
+    assert [(r["node"], r["seq"], r["east_m"]) for r in recent] == [(4, 2, 120.0)]
+    (tmp_path / "taken").write_text("")
+    bad = CliRunner().invoke(cli, [*base[:-1], str(tmp_path / "taken" / "d.sqlite")])
+    assert bad.exit_code == 2 and bad.output.count("\n") == 1 and "detections file" in bad.output

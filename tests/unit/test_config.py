@@ -128,3 +128,20 @@ def test_overrides_replace_any_key_and_are_validated():
         parse_overrides(["uav.count"])
     with pytest.raises(ConfigError, match=r"uav\.count is not a section"):
         load_config(PAPER_YAML, parse_overrides(["uav.count.x=1"]))
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        ({"agent.detections.listen": "tcp://127.0.0.1:14600"}, "use udp://HOST:PORT"),
+        ({"agent.detections.listen": "udp://127.0.0.1:99999"}, "the port must be 1-65535"),
+        ({"agent.detections.source": "camera"}, "agent.detections.source: expected one of"),
+        ({"agent.detections.max_rate_hz": 0}, "agent.detections.max_rate_hz"),
+    ],
+)
+def test_the_detector_settings_are_checked_at_load(overrides, expected):
+    live = Path(__file__).resolve().parents[2] / "configs" / "live.yaml"
+    with pytest.raises(ConfigError) as err:
+        load_config(live, overrides)
+    message = str(err.value)
+    assert expected in message and "\n" not in message, message
