@@ -19,12 +19,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from swarmctl.agent.custody import default_dir
 from swarmctl.agent.outbox import Outbox
 from swarmctl.agent.settings import DetectionSettings, listen_address
 from swarmctl.agent.sightings import PAST_S, Flood, Refused, Sighting, parse
 from swarmctl.config import Config
-from swarmctl.core.georef import bearing_ray_ned, ground_offset
+from swarmctl.core.georef import Intrinsics, Mount, bearing_ray_ned, ground_offset, pixel_ray_ned
 from swarmctl.core.params import FieldBox
 from swarmctl.geo import GeoOrigin, geodetic_to_enu
 from swarmctl.gossip.messages import Detection, DetectionAck
@@ -121,14 +123,13 @@ class Reporter:
             target = (enu.east_m, enu.north_m)
             sigma = sg.position_sigma_m if s.sigma_m is None else s.sigma_m
         else:
-            assert s.bearing is not None and s.depression is not None
-            ray = bearing_ray_ned(s.bearing, s.depression, math.radians(tel.heading_deg))
+            ray = self._ray(s, tel)
             offset = ground_offset(ray, tel.altitude_rel_m)
             if offset is None:
-                raise Refused("no ground", "the drone is not above its take-off ground")
+                raise Refused("no ground", "the ray does not meet the drone's take-off ground")
             target = (here[0] + offset[0], here[1] + offset[1])
-            slant = math.hypot(*offset, tel.altitude_rel_m)
-            angular = slant * math.radians(sg.angle_sigma_deg) / max(math.sin(s.depression), 0.1)
+            slant = math.hypot(*offset, tel.altitude_rel_m)  # an angle error, along the ground
+            angular = slant * math.radians(sg.angle_sigma_deg) / max(float(ray[2]), 0.1)
             sigma = math.hypot(sg.position_sigma_m, angular) if s.sigma_m is None else s.sigma_m
         b, r = self.box, self.r_s
         inside_x = b.x_min - r <= target[0] <= b.x_max + r
@@ -138,6 +139,21 @@ class Reporter:
             node=self.node_id, t=s.t, pos=here, target=target, kind=s.kind,
             confidence=s.confidence, sigma_m=float(sigma),
         )  # fmt: skip
+
+    def _ray(self, s: Sighting, tel: Telemetry) -> np.ndarray:
+        """The sighting's ray in NED: a bearing from the nose, or a pixel of the camera."""
+        if s.bearing is not None and s.depression is not None:
+            return bearing_ray_ned(s.bearing, s.depression, math.radians(tel.heading_deg))
+        assert s.u is not None and s.v is not None
+        cam = self.settings.camera
+        if cam is None:
+            raise Refused("no camera", "pixels need agent.detections.camera")
+        if tel.attitude is None:
+            raise Refused("no attitude", "the vehicle sent no ATTITUDE with this position")
+        mount = Mount(math.radians(cam.tilt_deg), math.radians(cam.pan_deg),
+                      math.radians(cam.roll_deg))  # fmt: skip
+        return pixel_ray_ned(s.u, s.v, Intrinsics(cam.fx, cam.fy, cam.cx, cam.cy), mount,
+                             tel.attitude)  # fmt: skip
 
     def _refuse(self, r: Refused) -> None:
         self.refused[r.cause] += 1

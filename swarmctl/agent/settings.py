@@ -48,6 +48,20 @@ class FleetSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         )  # fmt: skip
 
 
+class CameraSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The detector's camera, for sightings given as pixels: a pinhole (pixels) and how
+    it is mounted on the body (degrees; a gimbal that moves reports bearing_deg and
+    depression_deg instead)."""
+
+    fx: Positive  # focal length, pixels
+    fy: Positive
+    cx: NonNegative  # principal point, pixels from the image's left and top
+    cy: NonNegative
+    tilt_deg: Annotated[float, Meta(ge=-90, le=180)] = 90.0  # down from the nose; 90: nadir
+    pan_deg: Annotated[float, Meta(ge=-180, le=180)] = 0.0  # right of the nose
+    roll_deg: Annotated[float, Meta(ge=-180, le=180)] = 0.0
+
+
 class DetectionSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The drone's own detector (docs/detections.md): where its sightings come from, and
     how they wait for a ground station's acknowledgement."""
@@ -63,6 +77,7 @@ class DetectionSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
     send_every_s: Annotated[float, Meta(gt=0, le=10)] = 0.2  # sends what is due this often
     position_sigma_m: NonNegative = 2.0  # the drone's own position error (1 sigma)
     angle_sigma_deg: NonNegative = 1.0  # a camera ray's direction error (attitude, mount)
+    camera: CameraSettings | None = None  # needed for pixel sightings (u, v)
 
     def __post_init__(self) -> None:
         listen_address(self.listen)

@@ -19,8 +19,11 @@ FUTURE_S = 2.0  # a frame time this far ahead of the agent's clock is a wrong cl
 PAST_S = 30.0  # ... this far behind: the drone's position then is no longer known
 _WHERE_GEO = frozenset({"lat", "lon"})
 _WHERE_BEARING = frozenset({"bearing_deg", "depression_deg"})
+_WHERE_PIXEL = frozenset({"u", "v"})
+_WHERE = (_WHERE_GEO, _WHERE_BEARING, _WHERE_PIXEL)
 _COMMON = frozenset({"kind", "confidence", "t", "sigma_m"})
-FIELDS = _COMMON | _WHERE_GEO | _WHERE_BEARING
+FIELDS = _COMMON.union(*_WHERE)
+MAX_PIXEL = 100_000
 
 
 class Refused(ValueError):
@@ -34,7 +37,8 @@ class Refused(ValueError):
 @dataclass(frozen=True, slots=True)
 class Sighting:
     """One checked sighting: ``lat``/``lon`` when the detector geo-located it, else the
-    ray ``bearing``/``depression`` (radians) from the drone at time ``t``."""
+    ray ``bearing``/``depression`` (radians) from the drone at time ``t``, or the pixel
+    ``u``/``v`` of the drone's camera (``agent.detections.camera``)."""
 
     kind: str
     confidence: float
@@ -44,6 +48,8 @@ class Sighting:
     lon: float | None = None
     bearing: float | None = None  # clockwise from the nose
     depression: float | None = None  # below the horizon
+    u: float | None = None  # pixel column, from the image's left
+    v: float | None = None  # pixel row, from its top
 
     @property
     def geolocated(self) -> bool:
@@ -93,9 +99,11 @@ def parse(data: bytes | str | dict[str, Any], now: float) -> Sighting:
     sigma = _number(obj, "sigma_m")
     if sigma is not None and not 0.0 <= sigma <= 1e4:
         raise Refused("bad sigma_m", f"{sigma:g}")
-    geo, ray = _WHERE_GEO & set(obj), _WHERE_BEARING & set(obj)
-    if (geo and ray) or not (geo == _WHERE_GEO or ray == _WHERE_BEARING):
-        raise Refused("no place", "give lat and lon, or bearing_deg and depression_deg")
+    given = [where & set(obj) for where in _WHERE]
+    whole = [g == w for g, w in zip(given, _WHERE, strict=True)]
+    if sum(bool(g) for g in given) != 1 or not any(whole):  # one place, with both its fields
+        raise Refused("no place", "give lat and lon, bearing_deg and depression_deg, or u and v")
+    geo, ray, _ = given
     common = {"kind": kind, "confidence": confidence, "t": t, "sigma_m": sigma}
     if geo:
         lat, lon = _number(obj, "lat"), _number(obj, "lon")
@@ -103,6 +111,12 @@ def parse(data: bytes | str | dict[str, Any], now: float) -> Sighting:
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
             raise Refused("not a place on Earth", f"{lat:g}, {lon:g}")
         return Sighting(**common, lat=lat, lon=lon)
+    if not ray:
+        u, v = _number(obj, "u"), _number(obj, "v")
+        assert u is not None and v is not None
+        if not (0 <= u <= MAX_PIXEL and 0 <= v <= MAX_PIXEL):
+            raise Refused("not a pixel", f"{u:g}, {v:g}")
+        return Sighting(**common, u=u, v=v)
     bearing, depression = _number(obj, "bearing_deg"), _number(obj, "depression_deg")
     assert bearing is not None and depression is not None
     if not 0.0 < depression <= 90.0:

@@ -25,6 +25,7 @@ import math
 from collections.abc import AsyncIterator
 from urllib.parse import parse_qs
 
+from swarmctl.core.georef import Attitude
 from swarmctl.geo import Enu
 from swarmctl.vehicle.autopilots.ardupilot import PROFILE as ARDUCOPTER
 from swarmctl.vehicle.link import Broadcast, Clock, SetpointGuard
@@ -220,6 +221,7 @@ class FakeLink:
             satellites=12,
             failsafe=self.failsafe,
             rc_link=self.rc_link,
+            attitude=Attitude(0.0, 0.0, 0.0),  # level, facing north (heading 0)
         )
         if not self._cut:
             self._latest = tel

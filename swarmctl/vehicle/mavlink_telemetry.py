@@ -7,10 +7,13 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from swarmctl.core.georef import Attitude
 from swarmctl.geo import GeoOrigin, geodetic_to_enu, ned_to_enu
 from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
 
-KEPT = ("SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE", "HOME_POSITION", "EKF_STATUS_REPORT")
+KEPT = ("SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE", "HOME_POSITION", "EKF_STATUS_REPORT",
+        "ATTITUDE")  # fmt: skip
+ATTITUDE_WITHIN_MS = 250  # an ATTITUDE this close to the position's time is its attitude
 LANDED = {
     M.MAV_LANDED_STATE_ON_GROUND: LandedState.ON_GROUND,
     M.MAV_LANDED_STATE_IN_AIR: LandedState.IN_AIR,
@@ -37,6 +40,12 @@ def telemetry_from(
         msgs.get("GPS_RAW_INT"),
         msgs.get("EXTENDED_SYS_STATE"),
     )
+    att = msgs.get("ATTITUDE")
+    attitude = (
+        Attitude(att.roll, att.pitch, att.yaw)
+        if att is not None and abs(att.time_boot_ms - gpi.time_boot_ms) <= ATTITUDE_WITHIN_MS
+        else None
+    )
     battery = status.battery_remaining if status else -1
     voltage = status.voltage_battery if status else _UNKNOWN_U16
     return Telemetry(
@@ -55,4 +64,5 @@ def telemetry_from(
         vehicle_time_s=gpi.time_boot_ms / 1000.0,
         failsafe=failsafe,
         rc_link=rc_link,
+        attitude=attitude,
     )

@@ -17,6 +17,7 @@ from typing import Any
 from mavsdk.asyncio import System
 from mavsdk.asyncio.plugins import telemetry as mt
 
+from swarmctl.core.georef import Attitude
 from swarmctl.geo import Enu, GeoOrigin, geodetic_to_enu, ned_to_enu
 from swarmctl.vehicle.link import Broadcast, Clock, StatusTexts
 from swarmctl.vehicle.mavsdk_stream import ZERO, Throttle
@@ -68,6 +69,7 @@ class VehicleState:
     gps_fix: int = 0
     satellites: int = 0
     rc_link: bool | None = None  # MAVSDK's RC status: a transmitter is heard
+    attitude: Attitude | None = None
 
 
 class TelemetryFollower:
@@ -134,10 +136,15 @@ class TelemetryFollower:
         def heading(h: mt.Heading) -> None:
             s.heading_deg = h.heading_deg
 
+        def attitude(a: mt.EulerAngle) -> None:
+            s.attitude = Attitude(math.radians(a.roll_deg), math.radians(a.pitch_deg),
+                                  math.radians(a.yaw_deg))  # fmt: skip
+
         follow: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
             ("position", tel.subscribe_position, position),
             ("velocity", tel.subscribe_velocity_ned, velocity),
             ("heading", tel.subscribe_heading, heading),
+            ("attitude", tel.subscribe_attitude_euler, attitude),
             ("armed", tel.subscribe_armed, armed),
             ("flight mode", tel.subscribe_flight_mode, mode),
             ("landed state", tel.subscribe_landed_state, landed),
@@ -202,5 +209,6 @@ class TelemetryFollower:
             gps_fix=s.gps_fix,
             satellites=s.satellites,
             rc_link=s.rc_link,
+            attitude=s.attitude,
         )
         self.broadcast.publish(s.latest)

@@ -95,7 +95,7 @@ _STREAMS = (  # message, rate in Hz (None: the telemetry rate)
     (M.MAVLINK_MSG_ID_GPS_RAW_INT, 2.0),
     (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0),
 )
-_UNUSED_STREAMS = (  # never read by the agent: stopped with link.stop_unused_streams
+_UNUSED_STREAMS = (  # not needed without a camera detector: link.stop_unused_streams
     M.MAVLINK_MSG_ID_ATTITUDE,
     M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     M.MAVLINK_MSG_ID_VFR_HUD,

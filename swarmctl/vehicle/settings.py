@@ -24,11 +24,11 @@ class LinkOptions(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     heartbeat_timeout_s: Positive = 3.0  # no heartbeat for this long: link lost
     command_timeout_s: Positive = 5.0  # one command, retries included
     telemetry_rate_hz: Annotated[float, Meta(gt=0, le=50)] = 10.0
-    # Ask the autopilot to stop streams the agent never reads (ATTITUDE, LOCAL_POSITION_NED,
+    # Ask the autopilot to stop streams the agent does not need (ATTITUDE, LOCAL_POSITION_NED,
     # VFR_HUD) on this link: half the MAVLink it parses; set back to their defaults when the
-    # link closes. Only for a link nobody else reads: a ground station behind mavlink-router
-    # on the same port would lose them meanwhile. The pymavlink link only (MAVSDK sets its
-    # own rates).
+    # link closes. Not with a camera detector: its pixel sightings need ATTITUDE. Only for a
+    # link nobody else reads: a ground station behind mavlink-router on the same port would
+    # lose them meanwhile. The pymavlink link only (MAVSDK sets its own rates).
     stop_unused_streams: bool = False
     takeoff_timeout_s: Positive = 60.0
     mode_timeout_s: Positive = 5.0  # a mode change to show in the heartbeat

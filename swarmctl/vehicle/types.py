@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from swarmctl.core.georef import Attitude
 from swarmctl.geo import Enu
 
 
@@ -61,6 +62,9 @@ class Telemetry:
     vehicle_time_s: float = math.nan  # the autopilot's own clock (boot time), if it says
     failsafe: bool = False  # the autopilot says one of its failsafes is acting (it chose the mode)
     rc_link: bool | None = None  # a pilot's transmitter is heard; None: the link cannot tell
+    # roll, pitch, yaw (rad, NED) from ATTITUDE at this position's time; None: not heard
+    # (a camera's pixel sighting needs it: docs/detections.md)
+    attitude: Attitude | None = None
 
     @property
     def speed_h_m_s(self) -> float:

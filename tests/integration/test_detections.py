@@ -39,10 +39,14 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+CAMERA = {"fx": 800.0, "fy": 800.0, "cx": 640.0, "cy": 360.0, "tilt_deg": 90.0}  # nadir
+
+
 def detector_config(tmp_path, source: str = "udp", port: int = 14600):
     return config_with(**{
         "agent.detections.source": source,
         "agent.detections.listen": f"udp://127.0.0.1:{port}",
+        "agent.detections.camera": CAMERA,
         "agent.state_dir": str(tmp_path / "drone"),
     })  # fmt: skip
 
@@ -73,6 +77,9 @@ def test_a_detector_datagram_reaches_the_ground_station_once_placed_where_it_was
             sent = [
                 {"kind": "fire", "confidence": 0.9, "lat": lat, "lon": lon, "sigma_m": 3.0},
                 {"kind": "person", "confidence": 0.6, "bearing_deg": 0.0, "depression_deg": 45.0},
+                # the nadir camera, 80 px right of centre: on a level drone facing north,
+                # east of it by a tenth of its height
+                {"kind": "smoke", "confidence": 0.7, "u": 720.0, "v": 360.0},
                 "not json at all", '{"kind": "fire", "confidence": NaN, "lat": 1, "lon": 2}',
                 {"kind": "fire", "confidence": 0.5, "lat": 10.0, "lon": 10.0},  # far away
             ]
@@ -80,9 +87,12 @@ def test_a_detector_datagram_reaches_the_ground_station_once_placed_where_it_was
                 for item in sent:
                     text = item if isinstance(item, str) else json.dumps(item)
                     udp.sendto(text.encode(), ("127.0.0.1", port))
-            await until(lambda: len(desk.store) == 2, why="both sightings stored")
+            await until(lambda: len(desk.store) == 3, why="the three sightings stored")
             await until(lambda: len(agent.reporter.outbox) == 0, why="acknowledged")
-            fire, person = sorted((r for _, r in desk.store.reports()), key=lambda r: r.kind)
+            fire, person, smoke = sorted((r for _, r in desk.store.reports()), key=lambda r: r.kind)
+            east = smoke.east_m - smoke.drone_east_m
+            assert east == pytest.approx(0.1 * tel.altitude_rel_m, abs=0.05)
+            assert smoke.north_m == pytest.approx(smoke.drone_north_m, abs=0.05)
             assert (fire.node, fire.kind, fire.confidence, fire.sigma_m) == (0, "fire", 0.9, 3.0)
             assert math.dist((fire.east_m, fire.north_m), (340.0, 310.0)) < 0.01
             # 45 deg down along the nose: as far ahead as the drone is high
@@ -97,7 +107,7 @@ def test_a_detector_datagram_reaches_the_ground_station_once_placed_where_it_was
             causes = ("not JSON", "not finite", "outside the area")
             assert [refused[c] for c in causes] == [1, 1, 1], refused
             await asyncio.sleep(1.5)  # resends after the ack are not stored again
-            assert len(desk.store) == 2 and desk.new == 2
+            assert len(desk.store) == 3 and desk.new == 3
             await stop(acking)
 
     asyncio.run(main())

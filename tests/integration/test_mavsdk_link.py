@@ -183,6 +183,8 @@ def test_flies_a_velocity_in_the_swarm_frame(mock_fleet, settings: LinkSettings)
 
                 set_yaw(fleet, 1, 90.0)  # facing east when velocity control begins
                 await until(lambda: yaw_error(link.latest.heading_deg, 90.0) < 1.5, 3.0, "east")
+                att = link.latest.attitude  # ATTITUDE, for a camera's pixel sightings
+                assert att is not None and yaw_error(math.degrees(att.yaw), 90.0) < 1.5
                 await link.set_guided()
                 set_yaw(fleet, 1, 180.0)  # pushed round: the latched heading brings it back
                 await fly(link, 2.0, -1.0, 1.5)

@@ -90,6 +90,12 @@ def test_ready_arm_takeoff_and_fly_a_swarm_frame_velocity(mock_fleet, settings, 
         assert end.velocity.east_m == pytest.approx(2.0, abs=0.05)
         assert end.velocity.north_m == pytest.approx(-1.0, abs=0.05)
         assert abs(end.position.up_m - start.position.up_m) < 0.2
+        # the attitude with the position (ATTITUDE within 250 ms of it): level in steady
+        # flight, yaw as GLOBAL_POSITION_INT's heading (a camera's pixels need both)
+        assert end.attitude is not None
+        assert abs(end.attitude.roll) < 0.02 and abs(end.attitude.pitch) < 0.02
+        yaw_deg = math.degrees(end.attitude.yaw) % 360
+        assert abs((yaw_deg - end.heading_deg + 180) % 360 - 180) < 1.0
 
     asyncio.run(main())
 

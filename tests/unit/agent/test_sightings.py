@@ -27,7 +27,13 @@ def test_a_bearing_sighting_in_radians():
     assert (s.t, s.sigma_m, s.geolocated) == (NOW - 0.5, 4.0, False)
 
 
+def test_a_camera_pixel():
+    s = parse({"kind": "smoke", "confidence": 0.4, "u": 700.5, "v": 12}, NOW)
+    assert (s.u, s.v, s.geolocated, s.bearing) == (700.5, 12.0, False, None)
+
+
 GOOD = {"kind": "fire", "confidence": 0.5, "lat": 47.0, "lon": 8.0}
+PIXEL = {"kind": "fire", "confidence": 0.5, "u": 10, "v": 10}
 RAY = {"kind": "fire", "confidence": 0.5, "bearing_deg": 0}
 
 
@@ -59,6 +65,9 @@ RAY = {"kind": "fire", "confidence": 0.5, "bearing_deg": 0}
         ({**GOOD, "t": NOW + 10}, "frame time off the clock"),
         ({**GOOD, "t": NOW - 60}, "frame time off the clock"),
         ({**GOOD, "sigma_m": -1}, "bad sigma_m"),
+        ({**PIXEL, "u": -1}, "not a pixel"),
+        ({"kind": "fire", "confidence": 0.5, "u": 10}, "no place"),
+        ({**PIXEL, "lat": 47.0, "lon": 8.0}, "no place"),
     ],
 )  # fmt: skip
 def test_bad_sightings_are_refused_with_their_cause(data, cause):
