@@ -72,7 +72,8 @@ def command(target: int = 1, **kw: object) -> list[object]:
 
 def detection(node: int = 2, **kw: object) -> list[object]:
     fields = {"node": node, "t": time.time(), "pos": [1.0, 2.0], "target": [3.0, 4.0],
-              "kind": "event", "seq": 1, "confidence": 0.5, "sigma_m": 2.0}  # fmt: skip
+              "kind": "event", "seq": 1, "confidence": 0.5, "sigma_m": 2.0,
+              "epoch": 7}  # fmt: skip
     return ["detect.1", *{**fields, **kw}.values()]
 
 
@@ -139,7 +140,7 @@ BAD: dict[str, dict[str, list[object]]] = {
     "detection": {
         "node": _IDS, "t": _TIMES, "pos": _VECS, "target": _VECS, "kind": [3, None, _LONG],
         "seq": [-1, 2**60, 1.5, "1", None], "confidence": [NAN, INF, 1.5, -0.1, "high", None],
-        "sigma_m": [NAN, INF, -1.0, 1e12, None],
+        "sigma_m": [NAN, INF, -1.0, 1e12, None], "epoch": [-1, 2**60, 1.5, "7", None],
     },
     "trace": {
         "node": _IDS, "t": [NAN, INF, "1", None], "phase": [3, None], "neighbours": [-1, 1.5],

@@ -10,6 +10,7 @@ once.
 
 from __future__ import annotations
 
+import secrets
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,9 +23,10 @@ CREATE TABLE IF NOT EXISTS pending (
     confidence REAL NOT NULL,
     body BLOB NOT NULL,          -- the Detection, msgpack as on the wire
     tries INTEGER NOT NULL DEFAULT 0,
-    due REAL NOT NULL            -- monotonic-free: the fleet clock of the next send
+    due REAL NOT NULL            -- the fleet clock of the next send
 );
 CREATE INDEX IF NOT EXISTS pending_evict ON pending (confidence, seq);
+CREATE INDEX IF NOT EXISTS pending_due ON pending (due, seq);
 CREATE TABLE IF NOT EXISTS meta (name TEXT PRIMARY KEY, value INTEGER NOT NULL);
 """
 FIRST_RETRY_S = 1.0
@@ -45,11 +47,24 @@ class Outbox:
             self._db.executescript(_SCHEMA)
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=NORMAL")  # a power cut may lose the last
+            self.epoch = self._epoch()
+            self._count = self._db.execute("SELECT COUNT(*) FROM pending").fetchone()[0]
+            self.retry_now(-1e300)  # a restart sends what waits at once, whatever the clock says
         except (sqlite3.Error, OSError) as err:
             raise OutboxError(f"detection queue {self.path}: {err}") from None
 
     def close(self) -> None:
         self._db.close()
+
+    def _epoch(self) -> int:
+        """This queue file's random id: a drone whose disk was replaced counts its seqs
+        from 1 again, and (node, epoch, seq) still names each detection once."""
+        row = self._db.execute("SELECT value FROM meta WHERE name = 'epoch'").fetchone()
+        if row:
+            return int(row[0])
+        epoch = secrets.randbelow(2**31 - 1) + 1
+        self._db.execute("INSERT INTO meta VALUES ('epoch', ?)", (epoch,))
+        return epoch
 
     def _next_seq(self) -> int:
         row = self._db.execute("SELECT value FROM meta WHERE name = 'seq'").fetchone()
@@ -65,19 +80,21 @@ class Outbox:
             kept = Detection(
                 node=self.node, t=detection.t, pos=detection.pos, target=detection.target,
                 kind=detection.kind, seq=seq, confidence=detection.confidence,
-                sigma_m=detection.sigma_m,
+                sigma_m=detection.sigma_m, epoch=self.epoch,
             )  # fmt: skip
             self._db.execute(
                 "INSERT INTO pending (seq, confidence, body, due) VALUES (?, ?, ?, ?)",
                 (seq, kept.confidence, encode(kept), now),
             )
-            over = len(self) - self.capacity
+            self._count += 1
+            over = self._count - self.capacity
             if over > 0:
                 self._db.execute(
                     "DELETE FROM pending WHERE seq IN (SELECT seq FROM pending"
                     " ORDER BY confidence, seq LIMIT ?)", (over,),
                 )  # fmt: skip
                 self.dropped += over
+                self._count -= over
         return kept
 
     def due(self, now: float, limit: int = 64) -> list[Detection]:
@@ -88,7 +105,7 @@ class Outbox:
         ).fetchall()
         with self._db:
             for seq, _, tries in rows:
-                wait = min(MAX_RETRY_S, FIRST_RETRY_S * 2**tries)
+                wait = min(MAX_RETRY_S, FIRST_RETRY_S * 2 ** min(tries, 8))
                 self._db.execute(
                     "UPDATE pending SET tries = tries + 1, due = ? WHERE seq = ?", (now + wait, seq)
                 )
@@ -99,7 +116,9 @@ class Outbox:
         with self._db:
             before = self._db.total_changes
             self._db.executemany("DELETE FROM pending WHERE seq = ?", [(s,) for s in seqs])
-            return self._db.total_changes - before
+            gone = self._db.total_changes - before
+        self._count -= gone
+        return gone
 
     def retry_now(self, now: float) -> None:
         """The ground station is heard again: send what waits at once, back-off reset."""
@@ -107,7 +126,7 @@ class Outbox:
             self._db.execute("UPDATE pending SET tries = 0, due = ?", (now,))
 
     def __len__(self) -> int:
-        return self._db.execute("SELECT COUNT(*) FROM pending").fetchone()[0]
+        return self._count
 
     def __iter__(self) -> Iterator[Detection]:
         for (body,) in self._db.execute("SELECT body FROM pending ORDER BY seq"):

@@ -155,6 +155,9 @@ class Reporter:
         return pixel_ray_ned(s.u, s.v, Intrinsics(cam.fx, cam.fy, cam.cx, cam.cy), mount,
                              tel.attitude)  # fmt: skip
 
+    def refuse_unreadable(self, err: Exception) -> None:
+        self._refuse(Refused("unreadable", repr(err)[:200]))
+
     def _refuse(self, r: Refused) -> None:
         self.refused[r.cause] += 1
         now = self._mono()
@@ -170,7 +173,8 @@ class Reporter:
         self.sent += len(detections)
 
     def acknowledged(self, ack: DetectionAck) -> None:
-        self.acked += self.outbox.acknowledged(ack.seqs)
+        if ack.epoch == self.outbox.epoch:  # else: of a queue this drone had before
+            self.acked += self.outbox.acknowledged(ack.seqs)
 
     def send_due(self) -> None:
         self._send(self.outbox.due(self._clock()))
@@ -193,8 +197,8 @@ class Reporter:
                 await asyncio.sleep(self.settings.send_every_s)
                 try:
                     self.send_due()
-                except sqlite3.Error as err:  # the queue's disk: the flight loops go on
-                    self._refuse(Refused("queue unreadable", str(err)))
+                except Exception as err:  # the queue's disk, a closed session: flying goes on
+                    self._refuse(Refused("sending failed", repr(err)))
         finally:
             if self._transport is not None:
                 self._transport.close()
@@ -221,4 +225,7 @@ class _Datagrams(asyncio.DatagramProtocol):
         self.reporter = reporter
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        self.reporter.submit(data)
+        try:
+            self.reporter.submit(data)
+        except Exception as err:  # whatever a datagram does, it is counted, never a crash
+            self.reporter.refuse_unreadable(err)

@@ -62,9 +62,13 @@ def _number(obj: dict[str, Any], name: str) -> float | None:
     value = obj[name]
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise Refused("not a number", name)
-    if not math.isfinite(value):
+    try:
+        number = float(value)  # an integer of 400 digits overflows
+    except OverflowError:
+        raise Refused("not finite", name) from None
+    if not math.isfinite(number):
         raise Refused("not finite", name)
-    return float(value)
+    return number
 
 
 def parse(data: bytes | str | dict[str, Any], now: float) -> Sighting:
@@ -77,7 +81,7 @@ def parse(data: bytes | str | dict[str, Any], now: float) -> Sighting:
             raise Refused("too long", f"{len(data)} bytes")
         try:
             obj = json.loads(data)  # NaN and Infinity parse; they are refused below
-        except (ValueError, UnicodeDecodeError):
+        except (ValueError, UnicodeDecodeError, RecursionError):  # 4096 nested [[[ too
             raise Refused("not JSON") from None
     if not isinstance(obj, dict):
         raise Refused("not a JSON object")
@@ -129,10 +133,11 @@ class Flood:
     a detector gone wild must not fill the radio or the queue."""
 
     def __init__(self, rate: float) -> None:
-        self.rate, self._tokens, self._at = rate, rate, -math.inf
+        self.rate, self.burst = rate, max(rate, 1.0)  # below 1/s: still one at a time
+        self._tokens, self._at = self.burst, -math.inf
 
     def admit(self, now: float) -> bool:
-        self._tokens = min(self.rate, self._tokens + (now - self._at) * self.rate)
+        self._tokens = min(self.burst, self._tokens + (now - self._at) * self.rate)
         self._at = now
         if self._tokens >= 1.0:
             self._tokens -= 1.0

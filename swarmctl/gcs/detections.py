@@ -10,6 +10,7 @@ share one file: the primary key takes each report once whoever hears it first.
 from __future__ import annotations
 
 import asyncio
+import enum
 import json
 import logging
 import sqlite3
@@ -26,7 +27,8 @@ _log = logging.getLogger(__name__)
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS reports (
     node INTEGER NOT NULL,        -- the drone
-    seq INTEGER NOT NULL,         -- its report number (never reused by that drone)
+    epoch INTEGER NOT NULL,       -- its queue's random id (a new disk, a new epoch)
+    seq INTEGER NOT NULL,         -- its report number in that queue (never reused)
     t REAL NOT NULL,              -- when it was seen (Unix seconds)
     received REAL NOT NULL,       -- when this ground station first stored it
     kind TEXT NOT NULL,
@@ -38,11 +40,17 @@ CREATE TABLE IF NOT EXISTS reports (
     sigma_m REAL NOT NULL,        -- the place's uncertainty, 1 sigma
     drone_east_m REAL NOT NULL,   -- where the drone was
     drone_north_m REAL NOT NULL,
-    PRIMARY KEY (node, seq)
+    PRIMARY KEY (node, epoch, seq)
 );
 CREATE INDEX IF NOT EXISTS reports_received ON reports (received);
 """
 ACK_EVERY_S = 0.2
+
+
+class Taken(enum.Enum):
+    NEW = "new"
+    REPEAT = "repeat"
+    CONFLICT = "conflict"
 
 
 class StoreError(OSError):
@@ -52,6 +60,7 @@ class StoreError(OSError):
 @dataclass(frozen=True, slots=True)
 class Report:
     node: int
+    epoch: int
     seq: int
     t: float
     received: float
@@ -88,16 +97,24 @@ class DetectionStore:
     def close(self) -> None:
         self._db.close()
 
-    def take(self, d: Detection, received: float) -> bool:
-        """Store ``d`` unless this (node, seq) is already stored; True if it was new."""
+    def take(self, d: Detection, received: float) -> Taken:
+        """Store ``d`` unless its (node, epoch, seq) is stored: NEW, REPEAT (the same
+        report again), or CONFLICT (another report under that id: not taken, not acked)."""
         lat, lon, _ = enu_to_geodetic(d.target[0], d.target[1], 0.0, self.origin)
         before = self._db.total_changes
         self._db.execute(
-            "INSERT OR IGNORE INTO reports VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (d.node, d.seq, d.t, received, d.kind, d.confidence, d.target[0], d.target[1],
-             float(lat), float(lon), d.sigma_m, d.pos[0], d.pos[1]),
+            "INSERT OR IGNORE INTO reports VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (d.node, d.epoch, d.seq, d.t, received, d.kind, d.confidence, d.target[0],
+             d.target[1], float(lat), float(lon), d.sigma_m, d.pos[0], d.pos[1]),
         )  # fmt: skip
-        return self._db.total_changes > before
+        if self._db.total_changes > before:
+            return Taken.NEW
+        kept = self._db.execute(
+            "SELECT t, kind, east_m, north_m FROM reports WHERE node = ? AND epoch = ? AND seq = ?",
+            (d.node, d.epoch, d.seq),
+        ).fetchone()
+        same = kept == (d.t, d.kind, d.target[0], d.target[1])
+        return Taken.REPEAT if same else Taken.CONFLICT
 
     def reports(
         self, since: float = float("-inf"), after_rowid: int = 0
@@ -122,30 +139,38 @@ class DetectionDesk:
         self, gossip: GossipNode, store: DetectionStore, clock: Callable[[], float]
     ) -> None:
         self.gossip, self.store, self._clock = gossip, store, clock
-        self._unacked: defaultdict[int, set[int]] = defaultdict(set)
-        self.new = self.repeated = 0
+        self._unacked: defaultdict[tuple[int, int], set[int]] = defaultdict(set)
+        self.new = self.repeated = self.conflicts = 0
         self.listeners: list[Callable[[Detection], None]] = []  # each new report, once
         gossip.on_detection(self._heard)
 
     def _heard(self, d: Detection) -> None:
         if d.seq <= 0:
             return  # a recorded (simulated) detection: no sender waits for an ack
-        if self.store.take(d, self._clock()):
+        taken = self.store.take(d, self._clock())
+        if taken is Taken.CONFLICT:  # a reused id (a forger ahead of the drone?): the
+            self.conflicts += 1  # drone keeps it and sends it on, and we say so (1, 2, 4...)
+            if self.conflicts & (self.conflicts - 1) == 0:
+                _log.warning("drone %d sent another report under id %d/%d: not taken (%d so far)",
+                             d.node, d.epoch, d.seq, self.conflicts)  # fmt: skip
+            return
+        if taken is Taken.NEW:
             self.new += 1
             for listener in self.listeners:
                 listener(d)
         else:
             self.repeated += 1
-        self._unacked[d.node].add(d.seq)
+        self._unacked[(d.node, d.epoch)].add(d.seq)
 
     def acknowledge(self) -> int:
         """Send the acks owed; how many reports they cover."""
         owed, self._unacked = self._unacked, defaultdict(set)
         now = self._clock()
-        for node, seqs in owed.items():
+        for (node, epoch), seqs in owed.items():
             ordered = sorted(seqs)
             for i in range(0, len(ordered), 512):
-                self.gossip.publish_detection_ack(DetectionAck(node, ordered[i : i + 512], now))
+                ack = DetectionAck(node, ordered[i : i + 512], now, epoch)
+                self.gossip.publish_detection_ack(ack)
         return sum(len(s) for s in owed.values())
 
     async def run(self) -> None:

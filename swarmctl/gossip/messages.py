@@ -133,6 +133,7 @@ class Detection(_Message, tag="detect.1"):
     seq: int = 0  # with ``node``, its id: the ground station takes each (node, seq) once
     confidence: float = 1.0  # the detector's, 0..1
     sigma_m: float = 0.0  # the place's uncertainty (1 sigma, horizontal), metres
+    epoch: int = 0  # the drone's queue file's random id: (node, epoch, seq) is one report
 
 
 class DetectionAck(_Message, tag="detack.1"):
@@ -143,6 +144,7 @@ class DetectionAck(_Message, tag="detack.1"):
     node: NodeId
     seqs: list[int]
     t: float
+    epoch: int = 0  # of the drone's queue the seqs count in
 
 
 class ControlTrace(_Message, tag="trace.1"):
@@ -270,10 +272,11 @@ def sane(msg: Message) -> bool:
             -t <= msg.t <= t and _in(msg.pos, m) and _in(msg.target, m)
             and len(msg.kind) <= MAX_TEXT and 0 <= msg.seq <= MAX_COUNT
             and 0.0 <= msg.confidence <= 1.0 and 0.0 <= msg.sigma_m <= m
+            and 0 <= msg.epoch <= MAX_COUNT
         )  # fmt: skip
     if isinstance(msg, DetectionAck):
         return (
-            -t <= msg.t <= t and len(msg.seqs) <= MAX_ACKED
+            -t <= msg.t <= t and len(msg.seqs) <= MAX_ACKED and 0 <= msg.epoch <= MAX_COUNT
             and all(0 <= s <= MAX_COUNT for s in msg.seqs)
         )  # fmt: skip
     if isinstance(msg, ControlTrace):  # the debug topic: finite (a NaN breaks JSON views)

@@ -20,6 +20,7 @@ from mavsdk.asyncio.plugins import telemetry as mt
 from swarmctl.core.georef import Attitude
 from swarmctl.geo import Enu, GeoOrigin, geodetic_to_enu, ned_to_enu
 from swarmctl.vehicle.link import Broadcast, Clock, StatusTexts
+from swarmctl.vehicle.mavlink_telemetry import ATTITUDE_WITHIN_MS
 from swarmctl.vehicle.mavsdk_stream import ZERO, Throttle
 from swarmctl.vehicle.types import FlightMode, LandedState, Telemetry
 
@@ -43,6 +44,8 @@ MODES = {  # PX4 modes as MAVSDK names them; anything else (READY, FOLLOW_ME) is
 LANDED = {mt.LandedState[s.name]: s for s in LandedState}  # same names on both sides
 _T = mt.StatusTextType
 _QUIET_TEXTS = frozenset({_T.DEBUG, _T.INFO, _T.NOTICE})  # logged at debug level
+
+ATTITUDE_WITHIN_S = ATTITUDE_WITHIN_MS / 1000.0  # as the pymavlink link takes it
 
 
 @dataclass(slots=True)
@@ -70,6 +73,7 @@ class VehicleState:
     satellites: int = 0
     rc_link: bool | None = None  # MAVSDK's RC status: a transmitter is heard
     attitude: Attitude | None = None
+    attitude_at: float = -math.inf  # link clock
 
 
 class TelemetryFollower:
@@ -139,6 +143,7 @@ class TelemetryFollower:
         def attitude(a: mt.EulerAngle) -> None:
             s.attitude = Attitude(math.radians(a.roll_deg), math.radians(a.pitch_deg),
                                   math.radians(a.yaw_deg))  # fmt: skip
+            s.attitude_at = self._clock()
 
         follow: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any], None]]] = [
             ("position", tel.subscribe_position, position),
@@ -195,6 +200,7 @@ class TelemetryFollower:
         s = self._state
         if not (math.isfinite(s.lat_deg) and math.isfinite(s.lon_deg) and math.isfinite(s.alt_m)):
             return
+        fresh = abs(s.attitude_at - s.position_at) <= ATTITUDE_WITHIN_S
         s.latest = Telemetry(
             time_s=s.position_at,
             position=geodetic_to_enu(s.lat_deg, s.lon_deg, s.alt_m, self._origin),
@@ -209,6 +215,7 @@ class TelemetryFollower:
             gps_fix=s.gps_fix,
             satellites=s.satellites,
             rc_link=s.rc_link,
-            attitude=s.attitude,
+            # the attitude of this position's moment, or none (a stream that stopped)
+            attitude=s.attitude if fresh else None,
         )
         self.broadcast.publish(s.latest)

@@ -20,12 +20,20 @@ def test_kept_across_a_restart_and_seqs_never_reused(tmp_path):
     box = Outbox(path, node=7, capacity=100)
     a, b = box.add(sighting(), now=0.0), box.add(sighting(), now=0.0)
     assert (a.node, a.seq, b.seq) == (7, 1, 2) and a.target == (30.0, 40.0)
+    assert a.epoch == b.epoch == box.epoch > 0
+    box.due(0.0)  # sent: the next try is a second later
     box.close()
     again = Outbox(path, node=7, capacity=100)  # the agent restarted
     assert [d.seq for d in again] == [1, 2] and next(iter(again)) == a
+    assert again.epoch == box.epoch and len(again) == 2
+    assert [d.seq for d in again.due(-1e9)] == [1, 2]  # at once, whatever the clock says
     assert again.acknowledged([1, 2, 99]) == 2 and len(again) == 0
     assert again.add(sighting(), now=0.0).seq == 3  # an empty queue still remembers
     again.close()
+    (tmp_path / "new").mkdir()
+    other = Outbox(tmp_path / "new" / "q.sqlite", node=7, capacity=100)  # a new disk
+    assert other.add(sighting(), now=0.0).seq == 1 and other.epoch != box.epoch
+    other.close()
 
 
 def test_sent_again_with_a_back_off_until_acknowledged(tmp_path):

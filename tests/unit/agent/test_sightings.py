@@ -66,6 +66,10 @@ RAY = {"kind": "fire", "confidence": 0.5, "bearing_deg": 0}
         ({**GOOD, "t": NOW - 60}, "frame time off the clock"),
         ({**GOOD, "sigma_m": -1}, "bad sigma_m"),
         ({**PIXEL, "u": -1}, "not a pixel"),
+        (b'{"kind": "fire", "confidence": 1, "t": 1' + b"0" * 400 + b', "lat": 1, "lon": 2}',
+         "not finite"),
+        (b"[" * 5000, "too long"),
+        (b"[" * 4000, "not JSON"),
         ({"kind": "fire", "confidence": 0.5, "u": 10}, "no place"),
         ({**PIXEL, "lat": 47.0, "lon": 8.0}, "no place"),
     ],
@@ -87,3 +91,5 @@ def test_a_flood_is_cut_to_its_rate():
     assert not flood.admit(10.0)
     assert [flood.admit(10.5) for _ in range(40)].count(True) == 25  # 50/s refills it
     assert flood.admit(20.0)
+    slow = Flood(0.5)  # one every 2 s, never none at all
+    assert [slow.admit(t) for t in (0.0, 1.0, 2.0)] == [True, False, True]
