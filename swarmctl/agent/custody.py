@@ -33,6 +33,11 @@ def default_dir() -> Path:
     return Path(base) / "swarmctl"
 
 
+def state_folder(folder: str) -> Path:
+    """The agent's state folder (``agent.state_dir``; '' is ``default_dir()``)."""
+    return Path(folder).expanduser() if folder else default_dir()
+
+
 class CustodyFile:
     """``agent-<id>.json`` in the agent's state folder; a file that cannot be written is
     warned about once (the agent flies on, only a restart then knows less)."""
@@ -41,8 +46,7 @@ class CustodyFile:
         self, folder: str, node_id: int, wall: Callable[[], float] = time.time,
         mono: Callable[[], float] = time.monotonic,
     ) -> None:  # fmt: skip
-        base = Path(folder).expanduser() if folder else default_dir()
-        self.path = base / f"agent-{node_id}.json"
+        self.path = state_folder(folder) / f"agent-{node_id}.json"
         self._wall, self._mono = wall, mono
         self._warned = False
 

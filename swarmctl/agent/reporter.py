@@ -16,12 +16,11 @@ import math
 import sqlite3
 from collections import Counter, deque
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from swarmctl.agent.custody import default_dir
+from swarmctl.agent.custody import state_folder
 from swarmctl.agent.outbox import Outbox
 from swarmctl.agent.settings import DetectionSettings, listen_address
 from swarmctl.agent.sightings import PAST_S, Flood, Refused, Sighting, parse
@@ -32,6 +31,7 @@ from swarmctl.geo import GeoOrigin, geodetic_to_enu
 from swarmctl.gossip.messages import Detection, DetectionAck
 from swarmctl.gossip.node import GossipNode
 from swarmctl.gossip.session import fleet_of
+from swarmctl.logs import NodeLog
 from swarmctl.vehicle.types import Telemetry
 
 _log = logging.getLogger(__name__)
@@ -61,7 +61,7 @@ class Reporter:
         self._flood = Flood(settings.max_rate_hz)
         self._times: deque[float] = deque()  # the track's link times (mono), ascending
         self._track: deque[Telemetry] = deque()
-        self._last_log: dict[str, float] = {}
+        self._log = NodeLog(_log, node_id, mono, LOG_EVERY_S)
         self.refused: Counter[str] = Counter()
         self.taken = self.sent = self.acked = 0
         host, port = listen_address(settings.listen)
@@ -160,11 +160,8 @@ class Reporter:
 
     def _refuse(self, r: Refused) -> None:
         self.refused[r.cause] += 1
-        now = self._mono()
-        if now - self._last_log.get(r.cause, -math.inf) >= LOG_EVERY_S:
-            self._last_log[r.cause] = now
-            _log.warning("node %d: refused a sighting (%s; %d so far)", self.node_id, r,
-                         self.refused[r.cause])  # fmt: skip
+        self._log.event("refused a sighting", once_per=r.cause, level=logging.WARNING,
+                        why=str(r), so_far=self.refused[r.cause])  # fmt: skip
 
     # --- to the ground station, until it says it has them --------------------------------
     def _send(self, detections: list[Detection]) -> None:
@@ -214,8 +211,8 @@ def reporter_for(
     settings = config.agent.detections
     if settings.source == "off":
         return None
-    folder = Path(config.agent.state_dir).expanduser() if config.agent.state_dir else default_dir()
-    outbox = Outbox(folder / f"detections-{node_id}.sqlite", node_id, settings.queue_size)
+    path = state_folder(config.agent.state_dir) / f"detections-{node_id}.sqlite"
+    outbox = Outbox(path, node_id, settings.queue_size)
     where = (fleet_of(config).geo_origin, config.field_box(), config.uav.sensing_range_m)
     return Reporter(node_id, settings, gossip, outbox, where, clock, mono, latest, port_offset)
 

@@ -7,6 +7,7 @@ forget it) and prints each new one. Without it, it prints what the file holds.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import time
 from pathlib import Path
@@ -66,8 +67,6 @@ def detections(
             return
 
         async def job(station) -> None:
-            import asyncio
-
             desk = DetectionDesk(station.node, db, time.time)
             desk.listeners.append(lambda _: show())
             acking = asyncio.create_task(desk.run())

@@ -286,7 +286,7 @@ def test_detections_wait_out_a_router_outage_and_a_sigkill(live_config, router_a
     fleet = FleetThread(MockServer(FleetConfig(1, Personality.PX4, origin), base_port=0))
     fleet.start()
     port, log = fleet.ports[0], tmp_path / "agent.log"
-    detector, endpoint = free_port(), f"tcp/127.0.0.1:{free_port()}"
+    detector, endpoint = consecutive_udp_ports(1), f"tcp/127.0.0.1:{free_port()}"
     store, queue = tmp_path / "gcs.sqlite", tmp_path / "drone" / "detections-0.sqlite"
     sets = ["--set", "agent.detections.source=udp", "--set", "agent.auto_takeoff=false",
             "--set", f"agent.detections.listen=udp://127.0.0.1:{detector}",

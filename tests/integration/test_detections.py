@@ -20,6 +20,7 @@ import pytest
 
 from swarmctl.agent.launch import link_settings, run_agent
 from swarmctl.agent.runtime import Agent
+from swarmctl.demo.local_fleet import consecutive_udp_ports
 from swarmctl.gcs.detections import DetectionDesk, DetectionStore
 from swarmctl.gossip.messages import DetectionAck, encode
 from swarmctl.gossip.node import GossipNode
@@ -31,12 +32,6 @@ from tests.keys import DRONES
 
 pytestmark = pytest.mark.timeout(60)
 HOME = "fake:home=300,300"
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 CAMERA = {"fx": 800.0, "fy": 800.0, "cx": 640.0, "cy": 360.0, "tilt_deg": 90.0}  # nadir
@@ -63,7 +58,7 @@ async def stop(task: asyncio.Task) -> None:
 
 
 def test_a_detector_datagram_reaches_the_ground_station_once_placed_where_it_was_seen(tmp_path):
-    port = free_udp_port()
+    port = consecutive_udp_ports(1)
     config = detector_config(tmp_path, port=port)
     origin = config.fleet.geo_origin
 
